@@ -44,6 +44,11 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
                    help="seconds to wait for the vehicle to connect and be ready")
     p.add_argument("--headwind", type=_positive, default=1.0, metavar="K",
                    help="sim vehicle only: drain K times the energy model (a headwind)")
+    p.add_argument("--sim-battery", choices=("charges", "resets", "drains"), default="charges",
+                   help="sim vehicle only: charger pads recharge (default); the battery only "
+                        "drains but its estimate can be reset (as ArduPilot SITL); or it only "
+                        "drains and refuses resets (as a real Tello). For the MAVLink "
+                        "simulator: 'skyway sim mavlink --battery'")
     p.set_defaults(func=_cmd_fly)
 
     logs = sub.add_parser("logs", help="list flight logs, or show one")
@@ -157,7 +162,7 @@ def _infeasible(args: argparse.Namespace, result: Any) -> int:
 
 def vehicle_options(
     graph: Any, profile: DroneProfile, source: str, *, soc: float = 1.0, speedup: float = 1.0,
-    tlog: Path | None = None, heartbeat_timeout_s: float = 3.0,
+    tlog: Path | None = None, heartbeat_timeout_s: float = 3.0, battery: str = "charges",
 ) -> Any:
     """``VehicleOptions`` for ``graph``: every rooftop a pad, origin, start on the source roof."""
     from links import Origin, PadSpec, VehicleOptions
@@ -173,7 +178,7 @@ def vehicle_options(
     return VehicleOptions(
         origin=Origin(float(lat), float(lon), 0.0), profile=profile, pads=tuple(pads),
         start=(float(s["x"]), float(s["y"]), float(s["z"])), soc=soc, speedup=speedup,
-        tlog=tlog, heartbeat_timeout_s=heartbeat_timeout_s,
+        tlog=tlog, heartbeat_timeout_s=heartbeat_timeout_s, battery=battery,
     )
 
 
@@ -183,9 +188,14 @@ def vehicle_options(
 def _cmd_fly(args: argparse.Namespace) -> int:
     import asyncio
 
+    from gcs.cli import UsageError
     from gcs.flightlog import FlightLog
     from planners.plan import Plan
 
+    if args.sim_battery != "charges" and args.vehicle != "sim":
+        msg = (f"--sim-battery applies to --vehicle sim only, not {args.vehicle!r} (the MAVLink "
+               "simulator takes 'skyway sim mavlink --battery')")
+        raise UsageError(msg)
     _city, graph, profile = _network(args)
     name, request, result = _plan(args, graph, profile)
     if not isinstance(result, Plan):
@@ -196,7 +206,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     log_path = flights_dir() / f"{new_flight_id(request.source, request.destination)}.jsonl"
     tlog = log_path.with_suffix(".tlog") if args.vehicle.startswith("mavlink:") else None
     opts = vehicle_options(graph, profile, request.source, soc=request.soc,
-                           speedup=args.speedup, tlog=tlog)
+                           speedup=args.speedup, tlog=tlog, battery=args.sim_battery)
     vehicle = open_vehicle(args.vehicle, opts)  # a bad URL fails here, before any log exists
     log = FlightLog(log_path)
     try:

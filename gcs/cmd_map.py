@@ -61,13 +61,17 @@ def _metres(*, positive: bool) -> Any:
 
 
 def add_network_options(p: argparse.ArgumentParser) -> None:
-    """The options ``network_from_args`` reads: --width, --clearance, --max-range."""
+    """The options ``network_from_args`` reads: --width, --clearance, --max-range,
+    --no-charging."""
     p.add_argument("--width", type=_metres(positive=True), default=None, metavar="M",
                    help="corridor width in metres (default: the drone's width_m)")
     p.add_argument("--clearance", type=_metres(positive=False), default=0.0,
                    metavar="M", help="vertical clearance over buildings in metres (default 0)")
     p.add_argument("--max-range", type=_range_arg, default=None, metavar="M",
                    help="longest edge in metres, or 'none' (default: the map's max_range_m)")
+    p.add_argument("--no-charging", action="store_true",
+                   help="no pad charges: plan for a vehicle that cannot charge on a pad (a "
+                        "Tello needs a battery swap; SITL cannot always reset its estimate)")
 
 
 def load_city(args: argparse.Namespace) -> CityMap:
@@ -85,8 +89,8 @@ def load_city(args: argparse.Namespace) -> CityMap:
 def network_from_args(args: argparse.Namespace) -> tuple[CityMap, nx.Graph, DroneProfile]:
     """Load ``--map``, pick the drone and build the network, per the options on ``args``.
 
-    Reads ``map``, ``drone``, and, when present, ``width``, ``clearance`` and ``max_range``
-    (see ``add_network_options``); missing attributes take their defaults.
+    Reads ``map``, ``drone``, and, when present, ``width``, ``clearance``, ``max_range`` and
+    ``no_charging`` (see ``add_network_options``); missing attributes take their defaults.
     """
     from maps.network import build_network
     from planners.energy import DEFAULT_PROFILE, load_profile
@@ -98,6 +102,10 @@ def network_from_args(args: argparse.Namespace) -> tuple[CityMap, nx.Graph, Dron
     rng = getattr(args, "max_range", None)
     max_range = city.max_range_m if rng is None else (None if math.isinf(rng) else rng)
     graph = build_network(city, width_m=width, clearance_m=clearance, max_range_m=max_range)
+    if getattr(args, "no_charging", False):
+        from maps.network import without_chargers
+
+        graph = without_chargers(graph)
     return city, graph, profile
 
 

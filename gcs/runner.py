@@ -37,11 +37,16 @@ SoC per leg at the median, far more on the steepest). A deviation beyond ``soc_m
 
 Charging watches the vehicle's *reported* SoC until the planned ``soc_depart``, not the clock.
 Vehicles that cannot charge (``vehicle.can_charge`` False: SITL, a real Tello) wait the planned
-charge time on the vehicle clock and then call ``vehicle.set_battery(soc_depart)``; when that is
-unsupported the deviation is reported and the rest is replanned on the measured SoC. Under the
-``hover`` policy no vehicle charges (it is in the air): the stop takes the same path, and while
-it hovers the battery estimate follows the pad's charging curve by repeated resets, so that the
-vehicle's own low-battery failsafe does not fire during the wait.
+charge time on the vehicle clock and then call ``vehicle.set_battery(soc_depart)`` (ArduPilot:
+MAV_CMD_BATTERY_RESET). When that is unsupported (a Tello, whose battery needs a swap), the
+deviation is reported and the rest is replanned on the measured SoC over the network without
+pad charging (``maps.without_chargers``): the planners then know that no stop ahead charges.
+When no such plan exists the vehicle stays landed on that pad, and the reason names the pad
+and says to swap the battery and fly on from there. Under the ``hover`` policy no vehicle
+charges (it is in the air): the stop takes the same path, and while it hovers the battery
+estimate follows the pad's charging curve by repeated resets, so that the vehicle's own
+low-battery failsafe does not fire during the wait. A stop that only waits (no charge planned)
+resets nothing: the estimate stays what the vehicle measures.
 
 Failsafes: a measured SoC below the plan's prediction by ``soc_margin`` (a headwind, a heavier
 payload) replans at the next node with the same planner, a drain rate scaled by the measured
@@ -372,6 +377,7 @@ class MissionRunner:
         self._abort = False
         self._clock0: float | None = None
         self._graph_changed = False
+        self._charging_lost = False  # the vehicle proved it can neither charge nor reset
         missing = [n for n in plan.path if n not in graph]
         if missing:
             msg = f"plan names node {missing[0]!r}, which is not on the map"
@@ -418,6 +424,10 @@ class MissionRunner:
 
     def update_graph(self, graph: Any, *, why: str = "the network changed") -> None:
         """Fly on ``graph`` from now on; replans at the next node if a stop ahead conflicts."""
+        if self._charging_lost and graph.graph.get("charging", True):
+            from maps.network import without_chargers
+
+            graph = without_chargers(graph)
         self.graph = graph
         self._graph_changed = True
         if self._conflicts(self._s, shift=0.0) and self._s.replan_why is None:
@@ -720,12 +730,12 @@ class MissionRunner:
             ok = await self._replan_on_ground(node, why)
             self._finish_stop(node, arrive_t, soc_arrive)
             if not ok:
-                raise _StayLanded(node, "no feasible plan from here: " + why)
+                raise _StayLanded(node, self._no_way_on(node, why))
             await self._takeoff(node)
             return
         if self._can_charge:
             await self._charge_to(node, target)
-        else:
+        elif stop.charge_s > 0 or stop.soc_depart > stop.soc_arrive:
             await self._wait_uncharged(node, stop)
         if s.replan_why is None and stop.wait_s > 0:
             await self._wait_until(stop.depart_s, node)
@@ -733,8 +743,18 @@ class MissionRunner:
         if s.replan_why:
             why, s.replan_why = s.replan_why, None
             if not await self._replan_on_ground(node, why):
-                raise _StayLanded(node, "no feasible plan from here: " + why)
+                raise _StayLanded(node, self._no_way_on(node, why))
         await self._takeoff(node)
+
+    def _no_way_on(self, node: str, why: str) -> str:
+        """Why a vehicle stays landed at ``node``: what a person can do about it."""
+        if not self._charging_lost:
+            return "no feasible plan from here: " + why
+        dest = self._s.request.destination
+        return (f"landed at {node} with SoC {self._tel().soc:.0%}: the vehicle cannot charge "
+                f"on a pad or reset its battery estimate, and {dest} is out of reach without "
+                f"charging; swap the battery and fly on with 'skyway fly --from {node} "
+                f"--to {dest}'")
 
     async def _replan_on_ground(self, node: str, why: str) -> bool:
         """Replan from a pad; if no plan exists, charge full (where possible) and try again."""
@@ -819,9 +839,20 @@ class MissionRunner:
         if not ok or tel.soc < stop.soc_depart - self.options.soc_margin:
             self._emit(Deviation(
                 t=self.now(), node=node, soc=tel.soc, planned_soc=stop.soc_depart,
-                reason="vehicle cannot charge or reset its battery estimate",
+                reason="vehicle cannot charge or reset its battery estimate: the rest is "
+                       "planned on the measured SoC, without charging",
             ))
+            self._lose_charging()
             self._s.replan_why = self._s.replan_why or f"uncharged stop at {node}"
+
+    def _lose_charging(self) -> None:
+        """From now on plan as if no pad charged: this vehicle cannot use a charger."""
+        if self._charging_lost:
+            return
+        from maps.network import without_chargers
+
+        self._charging_lost = True
+        self.graph = without_chargers(self.graph)  # a new object: planners cache per graph
 
     async def _wait_until(self, t_end: float, node: str) -> None:
         """Wait on the vehicle clock until mission time ``t_end``."""

@@ -33,6 +33,10 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p.add_argument("--fence", action="store_true",
                    help="preload the map's no-fly zones (with their floor/ceiling bands) as the "
                    "exclusion fence")
+    p.add_argument("--battery", choices=("charges", "resets", "drains"), default="charges",
+                   help="charger pads recharge (default); or the battery only drains and "
+                   "accepts MAV_CMD_BATTERY_RESET (as ArduPilot SITL); or only drains and "
+                   "refuses it. PARAMs SIM_PAD_CHARGE, SIM_BATT_RESET")
     p.add_argument("--ready-after", type=float, default=3.0, metavar="S",
                    help="simulated seconds of GPS/EKF start-up before arming is allowed")
     p.set_defaults(func=run)
@@ -108,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
         soc=args.soc, speedup=args.speedup, signing_key=key, ready_after_s=args.ready_after,
     )
     sim.params["SIM_DRAIN_FACTOR"] = args.drain_factor
+    sim.params["SIM_PAD_CHARGE"] = 1.0 if args.battery == "charges" else 0.0
+    sim.params["SIM_BATT_RESET"] = 0.0 if args.battery == "drains" else 1.0
     if args.fence:
         from links.kinematics import FenceZone
 

@@ -231,6 +231,7 @@ class MavSim:
             "SIM_PAYLOAD_KG": 0.0,
             "SIM_FS_SOC": self.copter.failsafe_soc,
             "SIM_PAD_CHARGE": 1.0,  # 0: the battery only drains on pads, as in ArduPilot SITL
+            "SIM_BATT_RESET": 1.0,  # 0: MAV_CMD_BATTERY_RESET is unsupported (a real Tello's lot)
             "BATT_CAPACITY": 5000.0,
             "DISARM_DELAY": 10.0,
             "GUID_TIMEOUT": 3.0,  # wall s: a velocity target not renewed this long stops
@@ -861,6 +862,8 @@ class MavSim:
             self._send(peer, self._message(peer.mav, mavlink.MAVLINK_MSG_ID_HOME_POSITION))
             return ACCEPTED
         if cmd == mavlink.MAV_CMD_BATTERY_RESET:
+            if self.params["SIM_BATT_RESET"] < 1:
+                return UNSUPPORTED
             pct = p[1]
             if not 0 <= pct <= 100:
                 return DENIED

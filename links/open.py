@@ -12,6 +12,9 @@ if TYPE_CHECKING:  # only the simulators use the energy model, and they import i
     from planners.energy import DroneProfile
 
 
+BATTERY_MODES = ("charges", "resets", "drains")
+
+
 @dataclass(frozen=True, slots=True)
 class VehicleOptions:
     """What a backend may need besides its URL; each backend uses the fields that apply."""
@@ -28,6 +31,16 @@ class VehicleOptions:
     heartbeat_timeout_s: float = 3.0  # link loss after this long without a heartbeat
     tello_cm_per_m: float = 100.0  # Tello: map metres to test-bed centimetres
     tello_mode: str = "rotate"  # Tello: "rotate" (the paper's) or "go"
+    # simulators: "charges" (a charger pad recharges), "resets" (the battery only drains but
+    # accepts a reset of its estimate, as ArduPilot SITL) or "drains" (drains, refuses resets,
+    # as a real Tello, whose battery needs a swap)
+    battery: str = "charges"
+
+    def __post_init__(self) -> None:
+        if self.battery not in BATTERY_MODES:
+            msg = (f"vehicle option 'battery' must be one of {', '.join(BATTERY_MODES)}, "
+                   f"got {self.battery!r}")
+            raise BadVehicleUrl(msg)
 
 
 def open_vehicle(url: str, options: VehicleOptions | None = None) -> Vehicle:

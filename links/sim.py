@@ -42,6 +42,7 @@ class SimVehicle(Vehicle):
         self.opts = opts
         self.profile = opts.profile or PROFILES[DEFAULT_PROFILE]
         self.copter = Copter(self.profile, pads=opts.pads, start=opts.start, soc=opts.soc)
+        self.copter.kin.pad_charging = opts.battery == "charges"
         self.copter.set_mode("GUIDED")
         self.frame = LocalFrame(opts.origin)
         self.clock = SimClock(opts.speedup)
@@ -79,8 +80,9 @@ class SimVehicle(Vehicle):
 
     @property
     def can_charge(self) -> bool:
-        """Landing on a pad with a charger recharges the simulated battery."""
-        return True
+        """Landing on a pad with a charger recharges the simulated battery (``battery``
+        "charges", the default; "resets" and "drains" play SITL and a real Tello)."""
+        return self.opts.battery == "charges"
 
     @property
     def telemetry(self) -> Telemetry | None:
@@ -223,10 +225,13 @@ class SimVehicle(Vehicle):
         self._snapshot()
 
     async def set_battery(self, soc: float) -> bool:
-        """Set the simulated SoC (a battery swap or an explicit reset)."""
+        """Set the simulated SoC (a battery swap or an explicit reset); False under
+        ``battery`` "drains", which plays a vehicle that cannot reset its estimate."""
         if not 0.0 <= soc <= 1.0 or math.isnan(soc):
             msg = f"soc must be in [0, 1], got {soc}"
             raise ValueError(msg)
+        if self.opts.battery == "drains":
+            return False
         self.copter.set_battery(soc)
         self._snapshot()
         return True

@@ -3,7 +3,7 @@
 from maps.load import BUNDLED, load_map, local_projection, map_to_geojson, save_map
 from maps.model import Building, CityMap, MapError, NoFlyZone, Pad
 from maps.netio import load_network, save_network
-from maps.network import build_network
+from maps.network import build_network, without_chargers
 from maps.osm import import_osm, load_osm
 from maps.render import render_svg
 from maps.synth import synth_city, synth_geojson
@@ -27,4 +27,5 @@ __all__ = [
     "save_network",
     "synth_city",
     "synth_geojson",
+    "without_chargers",
 ]

@@ -53,6 +53,7 @@ the exact rule's; ``tests/test_network_property.py`` and ``bench/network.py`` ch
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import math
 import time
@@ -65,7 +66,7 @@ import shapely
 from scipy.spatial import cKDTree
 from shapely import STRtree
 
-from maps.model import CityMap, MapError
+from maps.model import CityMap, MapError, Pad
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -186,6 +187,21 @@ def build_network(
             gc.enable()
     G.graph["build_s"] = time.perf_counter() - t0
     return G
+
+
+def without_chargers(G: nx.Graph) -> nx.Graph:
+    """A copy of ``G`` on which no pad charges: the network as a vehicle that cannot charge on
+    a pad sees it (a Tello that needs a battery swap, SITL that cannot reset its estimate).
+
+    Landing, waiting and busy windows stay as they are; only ``pad.charger`` turns False, so
+    every planner back-end (they all honour ``charger``) plans without charging stops.
+    """
+    H = G.copy()
+    for _, data in H.nodes(data=True):
+        pad: Pad = data.get("pad") or Pad()
+        data["pad"] = dataclasses.replace(pad, charger=False)
+    H.graph["charging"] = False
+    return H
 
 
 def _build(

@@ -94,6 +94,38 @@ def test_fly_exit_codes(delivery: Any, tmp_path: Path, monkeypatch: pytest.Monke
     assert json.loads(cap.out)["feasible"] is False
     assert "infeasible" in cap.err
     assert not (tmp_path / "flights").exists()  # nothing flew, nothing logged
+    # planned for a vehicle that cannot charge, the two-stop delivery has no plan
+    assert main(["fly", "--from", req.source, "--to", req.destination, "--payload",
+                 str(req.payload_kg), "--no-charging"]) == 3
+    assert "infeasible" in capsys.readouterr().err
+    assert main(["fly", "--from", req.source, "--to", req.destination,
+                 "--vehicle", "tello:127.0.0.9", "--sim-battery", "drains"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--sim-battery" in err[0]
+    assert not (tmp_path / "flights").exists()
+
+
+def test_fly_a_vehicle_that_cannot_charge_exits_4_on_the_pad_with_its_log(
+    delivery: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """``--sim-battery drains`` plays a Tello: the first stop cannot charge, the runner stays
+    there, and the exit, the message and the log say so."""
+    _graph, _profile, req, plan = delivery
+    monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))
+    code = main(["fly", "--from", req.source, "--to", req.destination, "--payload",
+                 str(req.payload_kg), "--speedup", "75", "--sim-battery", "drains", "--json"])
+    cap = capsys.readouterr()
+    assert code == 4
+    out = json.loads(cap.out)
+    first = plan.stops[0].node
+    assert out["delivered"] is False and out["outcome"] == "aborted"
+    assert [s["node"] for s in out["stops"]] == [first]
+    assert "swap the battery" in out["reason"] and first in out["reason"]
+    assert "not delivered" in cap.err and "swap the battery" in cap.err
+    records = read_log(Path(out["flight_log"]))
+    assert records[-1]["kind"] == "summary" and records[-1]["delivered"] is False
+    assert any(r["kind"] == "deviation" and "cannot charge" in r["reason"] for r in records)
 
 
 SIM_SCRIPT = textwrap.dedent("""
@@ -197,7 +229,7 @@ def test_fly_over_mavlink_against_a_skyway_sim_mavlink_process(tmp_path: Path) -
     port = _free_udp_port()
     sim = subprocess.Popen(
         [*SKYWAY, "sim", "mavlink", "--listen", f"udpout:127.0.0.1:{port}", "--speedup", "20",
-         f"--home={lat:.9f},{lon:.9f}", "--ready-after", "1"],
+         f"--home={lat:.9f},{lon:.9f}", "--ready-after", "1", "--battery", "resets"],
         env=_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
         cwd=ROOT,
     )

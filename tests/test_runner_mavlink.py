@@ -121,6 +121,58 @@ def test_two_stop_delivery_over_mavlink_udp(sydney: tuple[Any, DroneProfile],
     assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "COMMAND_ACK"} <= types
 
 
+def test_a_vehicle_refusing_battery_reset_stays_landed_at_its_first_stop(
+    sydney: tuple[Any, DroneProfile], tmp_path: Path,
+) -> None:
+    """SIM_PAD_CHARGE=0 and SIM_BATT_RESET=0: the pad does not charge and the autopilot answers
+    MAV_CMD_BATTERY_RESET with UNSUPPORTED. The runner waits the planned charge time, reports
+    the deviation, replans on the measured SoC without charging, and stays on the pad."""
+    graph, profile = sydney
+    req, plan = two_stop_request(graph, profile)
+    first = plan.stops[0]
+    log = FlightLog(tmp_path / "r.jsonl")
+    opts = vehicle_options(graph, profile, req.source, speedup=SPEEDUP, tlog=log.tlog_path)
+    sim = MavSim("udpin:127.0.0.1:0", profile=profile, pads=opts.pads, origin=opts.origin,
+                 start=opts.start, speedup=SPEEDUP, ready_after_s=1.0)
+    sim.params.update(SIM_PAYLOAD_KG=req.payload_kg, SIM_PAD_CHARGE=0.0, SIM_BATT_RESET=0.0)
+    sim.start()
+    try:
+        async def go() -> Any:
+            vehicle = open_vehicle(sim.url, opts)
+            await vehicle.connect(timeout_s=20)
+            try:
+                runner = MissionRunner(vehicle, graph, profile, plan, req,
+                                       planner=default_planner())
+                runner.subscribe(log_writer(log))
+                res = await asyncio.wait_for(runner.run(), timeout=90)
+                return res, vehicle.telemetry
+            finally:
+                await vehicle.close()
+
+        res, tel = asyncio.run(go())
+    finally:
+        sim.stop()
+        log.close()
+    assert not res.delivered and res.outcome == "aborted" and res.node == first.node
+    assert "swap the battery" in res.reason, res.reason
+    assert res.stops[0].depart_s - res.stops[0].arrive_s >= first.charge_s - 2.0
+    assert res.min_soc >= profile.reserve
+    a = graph.nodes[first.node]
+    assert math.hypot(tel.x - a["x"], tel.y - a["y"]) < 2.0
+    assert tel.landed is LandedState.ON_GROUND and not tel.armed
+    records = read_log(log.path)
+    reasons = [r["reason"] for r in records if r["kind"] == "deviation"]
+    assert any("cannot charge or reset" in r for r in reasons), reasons
+    assert records[-1]["kind"] == "aborted" and records[-1]["cause"] == "battery"
+    # The autopilot really refused: the tlog holds its COMMAND_ACK for the reset.
+    tlog = mavutil.mavlink_connection(str(log.tlog_path))
+    acks = []
+    while (m := tlog.recv_match(type="COMMAND_ACK", blocking=False)) is not None:
+        if m.command == mavutil.mavlink.MAV_CMD_BATTERY_RESET:
+            acks.append(m.result)
+    assert acks and set(acks) == {mavutil.mavlink.MAV_RESULT_UNSUPPORTED}
+
+
 def _free_udp_port() -> int:
     import socket
 

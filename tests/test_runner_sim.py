@@ -7,6 +7,7 @@ the planners' energy model) at a 50x speedup; plans come from the registered pla
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import functools
 import itertools
 import math
@@ -20,7 +21,9 @@ from gcs.cmd_fly import default_planner, log_writer, vehicle_options
 from gcs.flightlog import FlightLog, read_log, summarize
 from gcs.runner import (
     Aborted,
+    Charging,
     Delivered,
+    Deviation,
     Event,
     LegStarted,
     MissionError,
@@ -115,9 +118,10 @@ def vertical_excess_s(graph: Any, profile: DroneProfile, a: str, b: str) -> floa
 async def fly(
     graph: Any, profile: DroneProfile, req: Request, plan: Plan, *, log: FlightLog | None = None,
     drain_factor: float = 1.0, hook: Callable[[MissionRunner, Event], None] | None = None,
-    options: RunnerOptions | None = None, speedup: float = SPEEDUP,
+    options: RunnerOptions | None = None, speedup: float = SPEEDUP, battery: str = "charges",
 ) -> tuple[MissionResult, list[Event], Any]:
-    vehicle = open_vehicle("sim", vehicle_options(graph, profile, req.source, speedup=speedup))
+    opts = vehicle_options(graph, profile, req.source, speedup=speedup)
+    vehicle = open_vehicle("sim", dataclasses.replace(opts, battery=battery))
     await vehicle.connect()
     vehicle.payload_kg = req.payload_kg  # type: ignore[attr-defined]
     vehicle.drain_factor = drain_factor  # type: ignore[attr-defined]
@@ -295,3 +299,81 @@ def test_hover_policy_holds_at_roof_height_and_lands_after_delivery(
     assert tel.landed is LandedState.ON_GROUND and not tel.armed
     assert near(graph, req.destination, tel) < 2.0
     assert tel.z == pytest.approx(graph.nodes[req.destination]["z"], abs=0.1)
+
+
+def test_sitl_like_battery_waits_the_planned_charge_and_is_reset(
+    sydney: tuple[Any, DroneProfile],
+) -> None:
+    """A battery that only drains (ArduPilot SITL): each stop waits the planned charge time on
+    the vehicle clock, then the estimate is reset to the planned SoC; the plan is flown."""
+    graph, profile = sydney
+    req, plan = two_stop_request(graph, profile)
+    res, events, tel = asyncio.run(fly(graph, profile, req, plan, battery="resets"))
+    assert res.delivered, res.reason
+    assert res.replans == 0
+    assert [s.node for s in res.stops] == [s.node for s in plan.stops]
+    waits = [e for e in events if isinstance(e, Charging)]
+    assert waits and all(e.simulated for e in waits)
+    for flown, planned in zip(res.stops, plan.stops, strict=True):
+        # no charging happened: the pad held the vehicle for the planned time, not to a SoC
+        assert flown.depart_s - flown.arrive_s >= planned.charge_s - 1.0, (flown, planned)
+        assert abs(flown.soc_depart - planned.soc_depart) <= 0.02, (flown, planned)
+    assert not [e for e in events if isinstance(e, Deviation)]
+    assert res.min_soc >= profile.reserve
+    assert near(graph, req.destination, tel) < 2.0 and tel.landed is LandedState.ON_GROUND
+
+
+def test_a_vehicle_that_cannot_charge_or_reset_stays_on_the_first_pad(
+    sydney: tuple[Any, DroneProfile],
+) -> None:
+    """A battery that only drains and refuses resets (a real Tello): the first stop waits the
+    planned charge time, reports the deviation, replans on the measured SoC without pad
+    charging and, finding no way on, stays landed there with a reason a person can act on."""
+    graph, profile = sydney
+    req, plan = two_stop_request(graph, profile)
+    first = plan.stops[0]
+    res, events, tel = asyncio.run(fly(graph, profile, req, plan, battery="drains"))
+    assert not res.delivered and res.outcome == "aborted"
+    assert res.node == first.node
+    assert f"landed at {first.node}" in res.reason and "swap the battery" in res.reason
+    assert f"--from {first.node} --to {req.destination}" in res.reason
+    dev = [e for e in events if isinstance(e, Deviation)]
+    assert any("cannot charge or reset" in e.reason for e in dev), dev
+    assert any(e.reason.startswith("replan failed") for e in dev), dev
+    # it waited the planned charge time before it gave up on the charge
+    assert len(res.stops) == 1 and res.stops[0].node == first.node
+    assert res.stops[0].depart_s - res.stops[0].arrive_s >= first.charge_s - 1.0
+    assert res.stops[0].soc_depart == pytest.approx(res.stops[0].soc_arrive, abs=0.01)
+    assert res.path == plan.path[:plan.path.index(first.node) + 1]
+    assert tel.landed is LandedState.ON_GROUND and not tel.armed
+    assert near(graph, first.node, tel) < 2.0
+    assert res.min_soc >= profile.reserve
+    aborted = [e for e in events if isinstance(e, Aborted)]
+    assert len(aborted) == 1 and aborted[0].cause == "battery"
+
+
+def test_without_charging_the_planners_only_plan_what_the_battery_reaches(
+    sydney: tuple[Any, DroneProfile],
+) -> None:
+    """``maps.without_chargers``: the same request is infeasible, or flown without a charge."""
+    from maps import without_chargers
+    from planners.registry import backends
+
+    graph, profile = sydney
+    req, plan = two_stop_request(graph, profile)
+    bare = without_chargers(graph)
+    assert bare.graph["charging"] is False and graph.graph.get("charging", True)
+    assert all(graph.nodes[st.node]["pad"].charger for st in plan.stops)  # original untouched
+    assert not any(d["pad"].charger for _, d in bare.nodes(data=True))
+    assert bare.number_of_edges() == graph.number_of_edges()
+    prof = planning_profile(profile, MARGIN)
+    names = [b.name for b in backends() if b.name != "milp"]  # milp: small graphs only
+    assert {"exact", "mixed", "paper"} <= set(names)
+    for name in names:
+        out = make_planner(name, bare, prof).plan(req)
+        assert not isinstance(out, Plan), (name, out)
+    short = dataclasses.replace(req, destination=plan.stops[0].node)
+    for name in names:
+        out = make_planner(name, bare, prof).plan(short)
+        assert isinstance(out, Plan) and out.charge_s == 0.0, (name, out)
+        assert all(st.soc_depart <= st.soc_arrive + 1e-9 for st in out.stops)
