@@ -121,6 +121,37 @@ def test_two_stop_delivery_over_mavlink_udp(sydney: tuple[Any, DroneProfile],
     assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "COMMAND_ACK"} <= types
 
 
+def _fly_mavlink(
+    graph: Any, profile: DroneProfile, req: Request, plan: Plan, log: FlightLog,
+    **params: float,
+) -> tuple[Any, list[Any], Any]:
+    """Fly ``plan`` on a fresh simulator over UDP with the given simulator PARAMs."""
+    opts = vehicle_options(graph, profile, req.source, speedup=SPEEDUP, tlog=log.tlog_path)
+    sim = MavSim("udpin:127.0.0.1:0", profile=profile, pads=opts.pads, origin=opts.origin,
+                 start=opts.start, speedup=SPEEDUP, ready_after_s=1.0)
+    sim.params.update(SIM_PAYLOAD_KG=req.payload_kg, **params)
+    sim.start()
+    try:
+        async def go() -> Any:
+            vehicle = open_vehicle(sim.url, opts)
+            await vehicle.connect(timeout_s=20)
+            try:
+                runner = MissionRunner(vehicle, graph, profile, plan, req,
+                                       planner=default_planner())
+                events: list[Any] = []
+                runner.subscribe(events.append)
+                runner.subscribe(log_writer(log))
+                res = await asyncio.wait_for(runner.run(), timeout=90)
+                return res, events, vehicle.telemetry
+            finally:
+                await vehicle.close()
+
+        return asyncio.run(go())  # type: ignore[no-any-return]
+    finally:
+        sim.stop()
+        log.close()
+
+
 def test_a_vehicle_refusing_battery_reset_stays_landed_at_its_first_stop(
     sydney: tuple[Any, DroneProfile], tmp_path: Path,
 ) -> None:
@@ -131,28 +162,8 @@ def test_a_vehicle_refusing_battery_reset_stays_landed_at_its_first_stop(
     req, plan = two_stop_request(graph, profile)
     first = plan.stops[0]
     log = FlightLog(tmp_path / "r.jsonl")
-    opts = vehicle_options(graph, profile, req.source, speedup=SPEEDUP, tlog=log.tlog_path)
-    sim = MavSim("udpin:127.0.0.1:0", profile=profile, pads=opts.pads, origin=opts.origin,
-                 start=opts.start, speedup=SPEEDUP, ready_after_s=1.0)
-    sim.params.update(SIM_PAYLOAD_KG=req.payload_kg, SIM_PAD_CHARGE=0.0, SIM_BATT_RESET=0.0)
-    sim.start()
-    try:
-        async def go() -> Any:
-            vehicle = open_vehicle(sim.url, opts)
-            await vehicle.connect(timeout_s=20)
-            try:
-                runner = MissionRunner(vehicle, graph, profile, plan, req,
-                                       planner=default_planner())
-                runner.subscribe(log_writer(log))
-                res = await asyncio.wait_for(runner.run(), timeout=90)
-                return res, vehicle.telemetry
-            finally:
-                await vehicle.close()
-
-        res, tel = asyncio.run(go())
-    finally:
-        sim.stop()
-        log.close()
+    res, _events, tel = _fly_mavlink(graph, profile, req, plan, log, SIM_PAD_CHARGE=0.0,
+                                     SIM_BATT_RESET=0.0)
     assert not res.delivered and res.outcome == "aborted" and res.node == first.node
     assert "swap the battery" in res.reason, res.reason
     assert res.stops[0].depart_s - res.stops[0].arrive_s >= first.charge_s - 2.0
@@ -171,6 +182,29 @@ def test_a_vehicle_refusing_battery_reset_stays_landed_at_its_first_stop(
         if m.command == mavutil.mavlink.MAV_CMD_BATTERY_RESET:
             acks.append(m.result)
     assert acks and set(acks) == {mavutil.mavlink.MAV_RESULT_UNSUPPORTED}
+
+
+def test_a_headwind_over_mavlink_replans_and_diverts_never_below_reserve(
+    sydney: tuple[Any, DroneProfile], tmp_path: Path,
+) -> None:
+    """SIM_DRAIN_FACTOR=1.4 (a 40 % headwind the plan does not know): the runner sees the SoC
+    fall behind the plan over BATTERY_STATUS, replans, diverts, and lands safely on a pad."""
+    graph, profile = sydney
+    req, plan = two_stop_request(graph, profile)
+    log = FlightLog(tmp_path / "h.jsonl")
+    res, events, tel = _fly_mavlink(graph, profile, req, plan, log, SIM_DRAIN_FACTOR=1.4,
+                                    SIM_PAD_CHARGE=0.0)
+    replans = [e for e in events if isinstance(e, Replanned)]
+    assert replans, "a 40 % headwind must trigger a replan"
+    assert any(e.divert for e in replans)
+    assert res.min_soc >= profile.reserve
+    assert tel.landed is LandedState.ON_GROUND
+    end = req.destination if res.delivered else res.node
+    assert end is not None
+    a = graph.nodes[end]
+    assert math.hypot(tel.x - a["x"], tel.y - a["y"]) < 2.0
+    kinds = [r["kind"] for r in read_log(log.path)]
+    assert "replanned" in kinds and kinds[-1] in ("delivered", "aborted")
 
 
 def _free_udp_port() -> int:
