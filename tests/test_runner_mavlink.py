@@ -146,7 +146,7 @@ def _fly_mavlink(
             finally:
                 await vehicle.close()
 
-        return asyncio.run(go())  # type: ignore[no-any-return]
+        return asyncio.run(go())
     finally:
         sim.stop()
         log.close()
