@@ -19,22 +19,16 @@ import pickle
 import random
 import statistics
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from _timing import add_request_options, pct, time_requests
+
 from planners.compare import random_requests, typical_trip_s, with_busy_windows
 from planners.energy import DEFAULT_PROFILE, load_profile
 from planners.exact import ExactPlanner
-from planners.plan import Plan, Request
-from planners.verify import verify
-
-
-def _pct(xs: list[float], q: float) -> float:
-    s = sorted(xs)
-    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
 
 
 def city_graph(n: int, cache: Path | None) -> tuple[Any, Any]:
@@ -55,33 +49,9 @@ def city_graph(n: int, cache: Path | None) -> tuple[Any, Any]:
     return graph, profile
 
 
-def one_pass(planner: Any, reqs: list[Request], g: Any, profile: Any,
-             ) -> tuple[list[float], list[float | None], int]:
-    """Wall ms per request, trip times (None: no verified plan), verification failures."""
-    ms: list[float] = []
-    out: list[float | None] = []
-    bad = 0
-    for r in reqs:
-        t0 = time.perf_counter()
-        res = planner.plan(r)
-        ms.append((time.perf_counter() - t0) * 1e3)
-        if isinstance(res, Plan):
-            if verify(res, g, profile, r):
-                bad += 1
-                out.append(None)
-            else:
-                out.append(res.arrive_s - r.depart_s)
-        else:
-            out.append(None)
-    return ms, out, bad
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--requests", type=int, default=500)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--busy-fraction", type=float, default=0.1)
-    ap.add_argument("--buildings", type=int, default=5000)
+    add_request_options(ap)
     ap.add_argument("--cache", type=Path, default=Path("/tmp/skyway_bench_exact_city.pkl"))
     ap.add_argument("--save", type=Path, default=None)
     ap.add_argument("--check", type=Path, default=None)
@@ -113,17 +83,17 @@ def main() -> None:
 
         prof = cProfile.Profile()
         prof.enable()
-        first = one_pass(planner, reqs, g, profile)
+        first = time_requests(planner, reqs, g, profile)
         prof.disable()
         pstats.Stats(prof).sort_stats("tottime").print_stats(25)
     else:
-        first = one_pass(planner, reqs, g, profile)
-    again = one_pass(planner, reqs, g, profile)
-    for label, (ms, out, bad) in (("first pass", first), ("repeat pass", again)):
-        solved = sum(t is not None for t in out) / len(out)
-        print(f"{label:<12} median {statistics.median(ms):7.2f} ms  p95 {_pct(ms, 0.95):7.2f} ms"
-              f"  max {max(ms):8.2f} ms  solved {100 * solved:5.1f}%  bad {bad}")
-    trips = first[1]
+        first = time_requests(planner, reqs, g, profile)
+    again = time_requests(planner, reqs, g, profile)
+    for label, got in (("first pass", first), ("repeat pass", again)):
+        ms = got.ms
+        print(f"{label:<12} median {statistics.median(ms):7.2f} ms  p95 {pct(ms, 0.95):7.2f} ms"
+              f"  max {max(ms):8.2f} ms  solved {100 * got.solved:5.1f}%  bad {got.bad}")
+    trips = first.trips
     if args.save is not None:
         args.save.write_text(json.dumps(trips))
     if args.check is not None:

@@ -23,17 +23,12 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from _timing import Timing, add_request_options, pct, time_requests
+
 from planners.compare import random_requests, typical_trip_s, with_busy_windows
 from planners.energy import DroneProfile
 from planners.mixed import MixedPlanner
-from planners.plan import Plan
 from planners.registry import make_planner
-from planners.verify import verify
-
-
-def _pct(xs: list[float], q: float) -> float:
-    s = sorted(xs)
-    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
 
 
 def sydney() -> tuple[str, Any, DroneProfile]:
@@ -77,7 +72,7 @@ def run(name: str, graph: Any, profile: DroneProfile, *, requests: int, seed: in
     print(f"\n{name}: {g.number_of_nodes()} nodes, {g.number_of_edges()} edges, drone "
           f"{profile.name}, {len(reqs)} requests (seed {seed}), busy windows on {busy} pads")
     trips: dict[str, list[float | None]] = {}
-    rows: list[tuple[str, Any]] = []
+    rows: list[tuple[str, Timing | str]] = []
     for label, make in makers:
         planner = make()
         refusal = getattr(planner, "refusal", None)
@@ -85,23 +80,9 @@ def run(name: str, graph: Any, profile: DroneProfile, *, requests: int, seed: in
             rows.append((label, f"refused: {refusal}"))
             continue
         planner.plan(reqs[0])  # warm-up: compile, caches
-        ms: list[float] = []
-        out: list[float | None] = []
-        bad = 0
-        for r in reqs:
-            t0 = time.perf_counter()
-            res = planner.plan(r)
-            ms.append((time.perf_counter() - t0) * 1000.0)
-            if isinstance(res, Plan):
-                if verify(res, g, profile, r):
-                    bad += 1
-                    out.append(None)
-                else:
-                    out.append(res.arrive_s - r.depart_s)
-            else:
-                out.append(None)
-        trips[label] = out
-        rows.append((label, (ms, out, bad)))
+        got = time_requests(planner, reqs, g, profile)
+        trips[label] = got.trips
+        rows.append((label, got))
     ex = trips.get("exact")
     print("(ms per request: each planner.plan call, after the back-end's per-network set-up "
           "and one warm-up request)")
@@ -111,8 +92,7 @@ def run(name: str, graph: Any, profile: DroneProfile, *, requests: int, seed: in
         if isinstance(data, str):
             print(f"{label:<20} {data}")
             continue
-        ms, out, bad = data
-        solved = sum(t is not None for t in out) / len(out)
+        ms, out = data.ms, data.trips
         gaps = []
         within = 0
         ex_solved = 0
@@ -127,16 +107,13 @@ def run(name: str, graph: Any, profile: DroneProfile, *, requests: int, seed: in
         mg = f"{100 * statistics.fmean(gaps):.2f}%" if gaps else "-"
         xg = f"{100 * max(gaps):.2f}%" if gaps else "-"
         w = f"{100 * within / ex_solved:.1f}%" if ex_solved else "-"
-        print(f"{label:<20} {statistics.median(ms):>10.2f} {_pct(ms, 0.95):>9.2f} "
-              f"{100 * solved:>7.1f}% {mg:>9} {xg:>8} {w:>14} {bad:>4}")
+        print(f"{label:<20} {statistics.median(ms):>10.2f} {pct(ms, 0.95):>9.2f} "
+              f"{100 * data.solved:>7.1f}% {mg:>9} {xg:>8} {w:>14} {data.bad:>4}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--requests", type=int, default=500)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--busy-fraction", type=float, default=0.1)
-    ap.add_argument("--buildings", type=int, default=5000)
+    add_request_options(ap)
     ap.add_argument("--only", choices=("sydney", "synthetic"), default=None)
     args = ap.parse_args()
     kw = {"requests": args.requests, "seed": args.seed, "busy_fraction": args.busy_fraction}

@@ -97,7 +97,6 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -115,6 +114,7 @@ from planners.search import (
     diagnose,
     network_index,
 )
+from planners.timeline import assemble, landing, stay, timed
 
 _EPS = 1e-12  # float slack in feasibility tests (verify allows 1e-6)
 _DOM = 1e-9  # dominance slack
@@ -164,13 +164,7 @@ class ExactPlanner:
 
     def plan(self, request: Request) -> PlanResult:
         """The earliest-arrival plan for ``request``, or why there is none."""
-        t0 = time.perf_counter()
-        out = self._plan(request)
-        ms = (time.perf_counter() - t0) * 1e3
-        if isinstance(out, Plan):
-            return _with_ms(out, ms)
-        return Infeasible(planner=self.name, reason=out.reason, source=request.source,
-                          destination=request.destination, solve_ms=ms)
+        return timed(self.name, request, self._plan)
 
     # -- the search ---------------------------------------------------------------------------
 
@@ -181,9 +175,7 @@ class ExactPlanner:
             return bad
         src, dst = idx.index[req.source], idx.index[req.destination]
         if src == dst:
-            return Plan(planner=self.name, source=req.source, destination=req.destination,
-                        depart_s=req.depart_s, arrive_s=req.depart_s, flight_s=0.0,
-                        charge_s=0.0, wait_s=0.0, path=(req.source,), soc_arrive=req.soc)
+            return stay(self.name, req)
         # Trial bounds just above a lower bound on the arrival: a search bounded by B that finds
         # an arrival below B has proved it optimal (everything it pruned could not beat B).
         # A trial that finds only a later arrival leaves it as the incumbent for the last search.
@@ -540,8 +532,7 @@ class ExactPlanner:
         """T's breakpoints (SoC, seconds from empty) on a pad of ``rate``, from planners.energy."""
         got = self._curves.get(rate)
         if got is None:
-            xs = [0.0, self.profile.cv_knee, 1.0]
-            got = self._curves[rate] = (xs, [time_from_empty(self.profile, x, rate) for x in xs])
+            got = self._curves[rate] = _breakpoints(self.profile, rate)
         return got
 
     # -- the answer ---------------------------------------------------------------------------
@@ -566,22 +557,21 @@ class ExactPlanner:
             path += reach(lab.node).path_to(nxt)[1:]
             if k == 0:
                 continue
-            rate = float(idx.rate[lab.node])
-            charge = charge_time(p, lab.soc, lift_soc, rate) if lift_soc > lab.soc else 0.0
-            wait = max(lift - lab.arrive - charge, 0.0)
-            stops.append(Stop(node=idx.ids[lab.node], arrive_s=lab.arrive, soc_arrive=lab.soc,
-                              wait_s=wait, charge_s=charge, depart_s=lift,
-                              soc_depart=max(lift_soc, lab.soc)))
+            stops.append(landing(p, idx.ids[lab.node], arrive_s=lab.arrive, soc_arrive=lab.soc,
+                                 soc_depart=lift_soc, charge_per_s=float(idx.rate[lab.node]),
+                                 depart_s=lift))
         length = sum(float(idx.csr[a, b]) for a, b in itertools.pairwise(path))
         last = chain[-1]
         dd = reach(last[0].node).distance_to(dst)
         soc_end = last[2] - dd * idx.drain(req.payload_kg) / p.speed_mps
-        return Plan(
-            planner=self.name, source=req.source, destination=req.destination,
-            depart_s=req.depart_s, arrive_s=arrival, flight_s=length / p.speed_mps,
-            charge_s=sum(s.charge_s for s in stops), wait_s=sum(s.wait_s for s in stops),
-            path=tuple(idx.ids[i] for i in path), stops=tuple(stops), soc_arrive=soc_end,
-        )
+        return assemble(self.name, req, [idx.ids[i] for i in path], stops, arrive_s=arrival,
+                        flight_s=length / p.speed_mps, soc_arrive=soc_end)
+
+
+def _breakpoints(p: DroneProfile, rate: float) -> tuple[list[float], list[float]]:
+    """T's breakpoints on a pad of ``rate``: SoC 0, cv_knee and 1, and planners.energy's T there."""
+    xs = [0.0, p.cv_knee, 1.0]
+    return xs, [time_from_empty(p, x, rate) for x in xs]
 
 
 def _charge_times(p: DroneProfile, rate: float, soc_from: float, soc_to: np.ndarray) -> np.ndarray:
@@ -590,8 +580,7 @@ def _charge_times(p: DroneProfile, rate: float, soc_from: float, soc_to: np.ndar
     T is piecewise linear with breakpoints 0, cv_knee and 1, so interpolating planners.energy's
     own T at those breakpoints is exact and keeps the one energy model the only source.
     """
-    xs = [0.0, p.cv_knee, 1.0]
-    ts = [time_from_empty(p, x, rate) for x in xs]
+    xs, ts = _breakpoints(p, rate)
     return np.maximum(np.interp(soc_to, xs, ts) - time_from_empty(p, soc_from, rate), 0.0)
 
 
@@ -604,8 +593,7 @@ def _undominated(
     Rows are departure kinds, columns pads; the rule is the one of ``_covers``, vectorised.
     Of two equal candidates the lower row is kept.
     """
-    xs = [0.0, p.cv_knee, 1.0]
-    ts = [time_from_empty(p, x, 1.0) for x in xs]
+    xs, ts = _breakpoints(p, 1.0)
     t_soc = np.interp(np.clip(soc, 0.0, 1.0), xs, ts) / rate  # T_m(soc) on each pad
     out = good.copy()
     n = len(arr)
@@ -636,14 +624,6 @@ def _covers(p: DroneProfile, charges: bool, rate: float, a1: float, s1: float, a
     if not charges:
         return False
     return soc_after_charge(p, s1, a2 - a1, rate) >= s2 - _DOM
-
-
-def _with_ms(plan: Plan, ms: float) -> Plan:
-    """``plan`` with its solve time set."""
-    return Plan(planner=plan.planner, source=plan.source, destination=plan.destination,
-                depart_s=plan.depart_s, arrive_s=plan.arrive_s, flight_s=plan.flight_s,
-                charge_s=plan.charge_s, wait_s=plan.wait_s, path=plan.path, stops=plan.stops,
-                solve_ms=ms, soc_arrive=plan.soc_arrive)
 
 
 @register("exact", "reference optimum: label-setting A* over (node, time, SoC), exact CC-CV")

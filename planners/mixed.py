@@ -58,7 +58,6 @@ from __future__ import annotations
 import bisect
 import itertools
 import math
-import time
 import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -67,9 +66,10 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from planners.energy import DroneProfile, charge_time, flight_soc, flight_time, time_from_empty
-from planners.plan import Infeasible, Plan, PlanResult, Request, Stop
+from planners.energy import DroneProfile, flight_soc, flight_time, time_from_empty
+from planners.plan import Plan, PlanResult, Request, Stop
 from planners.registry import register
+from planners.timeline import assemble, landing, stay, timed
 
 # Slack added to SoC targets so that rounding never lands a hair under the reserve.
 _SOC_EPS = 1e-12
@@ -149,8 +149,6 @@ def timeline(
     t = request.depart_s
     s = request.soc
     stops: list[Stop] = []
-    charge_total = 0.0
-    wait_total = 0.0
     for k in range(1, len(data.nodes)):
         t += data.hop_s[k - 1]
         s -= data.hop_soc[k - 1]
@@ -180,23 +178,18 @@ def timeline(
                 return f"no charger at {node!r}"
         if target - soc_arr <= 1e-12:
             target = soc_arr
-        ch = charge_time(profile, soc_arr, target, pad.charge_per_s)
         wait = schedule.waits[i] if schedule.waits[i] > 1e-9 else 0.0
-        depart = arrive + wait + ch
-        if check_busy and overlaps(arrive, depart, pad.busy) is not None:
-            return f"pad {node!r} busy while landed [{arrive:.3f}, {depart:.3f}]"
-        stops.append(Stop(node=node, arrive_s=arrive, soc_arrive=soc_arr, wait_s=wait,
-                          charge_s=ch, depart_s=depart, soc_depart=target))
-        charge_total += ch
-        wait_total += wait
-        t = depart
+        stop = landing(profile, node, arrive_s=arrive, soc_arrive=soc_arr, soc_depart=target,
+                       charge_per_s=pad.charge_per_s, wait_s=wait)
+        if check_busy and overlaps(arrive, stop.depart_s, pad.busy) is not None:
+            return f"pad {node!r} busy while landed [{arrive:.3f}, {stop.depart_s:.3f}]"
+        stops.append(stop)
+        t = stop.depart_s
         s = target
     if s < reserve - 1e-9:
         return f"SoC {s:.4f} below reserve at the destination"
-    return Plan(planner=planner, source=request.source, destination=request.destination,
-                depart_s=request.depart_s, arrive_s=t, flight_s=data.cum_s[-1],
-                charge_s=charge_total, wait_s=wait_total, path=data.nodes, stops=tuple(stops),
-                soc_arrive=s)
+    return assemble(planner, request, data.nodes, stops, arrive_s=t, flight_s=data.cum_s[-1],
+                    soc_arrive=s)
 
 
 def choose_stops(
@@ -968,13 +961,7 @@ class MixedPlanner:
     # -- request ---------------------------------------------------------------------------
     def plan(self, request: Request) -> PlanResult:
         """The fastest plan this back-end finds for ``request``."""
-        t0 = time.perf_counter()
-        result = self._plan(request)
-        ms = (time.perf_counter() - t0) * 1000.0
-        if isinstance(result, Plan):
-            return _with_ms(result, ms)
-        return Infeasible(planner=self.name, reason=result, source=request.source,
-                          destination=request.destination, solve_ms=ms)
+        return timed(self.name, request, self._plan)
 
     def _plan(self, request: Request) -> Plan | str:
         G, prof = self.graph, self.profile
@@ -985,9 +972,7 @@ class MixedPlanner:
         if request.soc < prof.reserve:
             return f"departure SoC {request.soc:g} is below the reserve {prof.reserve:g}"
         if request.source == request.destination:
-            return Plan(planner=self.name, source=request.source, destination=request.destination,
-                        depart_s=request.depart_s, arrive_s=request.depart_s, flight_s=0.0,
-                        charge_s=0.0, wait_s=0.0, path=(request.source,), soc_arrive=request.soc)
+            return stay(self.name, request)
         budget = [self.max_lp]
         best: Plan | None = None
         bound: float | None = None
@@ -1049,13 +1034,6 @@ def _walk(pred: np.ndarray, start: int, end: int) -> list[int]:
     while out[-1] != start:
         out.append(int(pred[out[-1]]))
     return out[::-1]
-
-
-def _with_ms(plan: Plan, ms: float) -> Plan:
-    return Plan(planner=plan.planner, source=plan.source, destination=plan.destination,
-                depart_s=plan.depart_s, arrive_s=plan.arrive_s, flight_s=plan.flight_s,
-                charge_s=plan.charge_s, wait_s=plan.wait_s, path=plan.path, stops=plan.stops,
-                solve_ms=ms, soc_arrive=plan.soc_arrive)
 
 
 @register("mixed", "A* candidate paths, DP stops, cvxpy/OSQP LP for charge levels and waits")

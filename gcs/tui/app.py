@@ -34,10 +34,9 @@ from gcs.tui.mapview import Drone, MapView
 from gcs.tui.plantable import CompareTable, PlanTable, clock
 from gcs.tui.scene import Scene
 from gcs.tui.telemetry import TelemetryPanel
-from links.vehicle import BadVehicleUrl, LinkError
-from maps.model import CityMap
-from planners.energy import DroneProfile
-from planners.plan import Infeasible, Plan, PlanResult, Request, RequestError
+from links import BadVehicleUrl, LinkError
+from maps import CityMap
+from planners import DroneProfile, Infeasible, Plan, PlanResult, Request, RequestError
 
 LINK_STALE_S = 2.0  # no fresh telemetry (or heartbeat) for this long shows the link as lost
 AT_SOURCE_M = 5.0  # the vehicle must stand this close to the source to fly a plan
@@ -123,7 +122,7 @@ class SkywayApp(App[None]):
         self._last_sample: dict[str, float] = {}
         self._next_pick = "source"
         self._charging_at: str | None = None
-        from planners.registry import backends
+        from planners import backends
 
         self.backend_names = [b.name for b in backends()]
 
@@ -200,7 +199,7 @@ class SkywayApp(App[None]):
         It plans with the reserve raised by the runner's margin, as ``skyway fly`` does, so that
         the flown SoC stays above the reserve."""
         from gcs.runner import RunnerOptions, planning_profile
-        from planners.registry import make_planner
+        from planners import make_planner
 
         with self._planner_lock:
             if name not in self._planners:
@@ -356,7 +355,7 @@ class SkywayApp(App[None]):
 
     @work(group="links", exit_on_error=False)
     async def _link_job(self, slot: VehicleSlot) -> None:
-        from links.open import open_vehicle
+        from links import open_vehicle
 
         source = self.names.get(self.query_one("#source", Input).value.strip())
         opts = vehicle_options(self.graph, self.profile, start=source,

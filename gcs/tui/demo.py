@@ -11,14 +11,13 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from planners.energy import DroneProfile
-from planners.plan import Plan, Request
+from planners import DroneProfile, Plan, Request
 
 
 def demo_pair(graph: Any, profile: DroneProfile, planner: str, *, tries: int = 12,
               want_stops: tuple[int, int] = (1, 2)) -> tuple[str, str] | None:
     """A (source, destination) whose plan has ``want_stops`` stops, else the nearest to that."""
-    from planners.registry import make_planner
+    from planners import make_planner
 
     if graph.number_of_nodes() < 2:
         return None

@@ -11,9 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from links.open import VehicleOptions
-from links.vehicle import Telemetry, Vehicle
-from planners.energy import DroneProfile
+from links import Telemetry, Vehicle, VehicleOptions
+from planners import DroneProfile
 
 
 class LinkState(enum.StrEnum):

@@ -11,7 +11,7 @@ from textual.app import ComposeResult
 from textual.containers import Vertical
 from textual.widgets import DataTable, Static
 
-from planners.plan import Plan, PlanResult
+from planners import Plan, PlanResult
 
 
 def clock(seconds: float) -> str:

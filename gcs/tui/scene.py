@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 import shapely
 
-from maps.model import CityMap
+from maps import CityMap
 
 # Braille dot bits by (row in cell 0..3, column in cell 0..1), U+2800 + bits.
 BRAILLE_BITS = np.array([[0x01, 0x08], [0x02, 0x10], [0x04, 0x20], [0x40, 0x80]], dtype=np.uint16)

@@ -8,7 +8,7 @@ from textual.reactive import reactive
 from textual.widgets import Static
 
 from gcs.tui.plantable import clock
-from links.vehicle import Telemetry
+from links import Telemetry
 
 
 def link_text(t: Telemetry | None, state: str) -> Text:
