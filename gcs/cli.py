@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -34,6 +35,19 @@ USER_ERRORS: tuple[type[BaseException], ...] = (
 
 class UsageError(ValueError):
     """A command-line value is wrong; the message names the option."""
+
+
+def positive_number(text: str) -> float:
+    """An argparse type: a finite number > 0 (speedups, timeouts, factors)."""
+    try:
+        value = float(text)
+    except ValueError:
+        msg = f"not a number: {text!r}"
+        raise argparse.ArgumentTypeError(msg) from None
+    if not (value > 0 and math.isfinite(value)):
+        msg = f"must be a number > 0, got {text}"
+        raise argparse.ArgumentTypeError(msg)
+    return value
 
 
 def common_parser() -> argparse.ArgumentParser:

@@ -14,6 +14,9 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gcs.cli import positive_number
+from planners.registry import default_planner
+
 if TYPE_CHECKING:
     from gcs.flightlog import FlightLog, FlightSummary
     from gcs.runner import Event, MissionResult, MissionRunner
@@ -32,17 +35,17 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     _request_args(p)
     p.add_argument("--vehicle", default="sim", metavar="URL",
                    help="sim (default), mavlink:<connection string> or tello:<ip>")
-    p.add_argument("--speedup", type=_positive, default=1.0, metavar="K",
+    p.add_argument("--speedup", type=positive_number, default=1.0, metavar="K",
                    help="simulators: run K times faster than real time")
     p.add_argument("--roof-landing", choices=("land", "hover"), default="land",
                    help="land on the roof (default; SITL lands on the ground below) or hover "
                         "at roof height (stops then wait the planned charge time, the battery "
                         "estimate reset along the charging curve; it lands after delivery)")
-    p.add_argument("--link-timeout", type=_positive, default=10.0, metavar="S",
+    p.add_argument("--link-timeout", type=positive_number, default=10.0, metavar="S",
                    help="seconds to wait for a lost link before leaving it to the vehicle")
-    p.add_argument("--connect-timeout", type=_positive, default=20.0, metavar="S",
+    p.add_argument("--connect-timeout", type=positive_number, default=20.0, metavar="S",
                    help="seconds to wait for the vehicle to connect and be ready")
-    p.add_argument("--headwind", type=_positive, default=1.0, metavar="K",
+    p.add_argument("--headwind", type=positive_number, default=1.0, metavar="K",
                    help="sim vehicle only: drain K times the energy model (a headwind)")
     p.add_argument("--sim-battery", choices=("charges", "resets", "drains"), default="charges",
                    help="sim vehicle only: charger pads recharge (default); the battery only "
@@ -71,26 +74,10 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     ex.set_defaults(func=_cmd_export)
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        msg = f"not a number: {text!r}"
-        raise argparse.ArgumentTypeError(msg) from None
-    if not v > 0:
-        msg = f"must be > 0, got {text}"
-        raise argparse.ArgumentTypeError(msg)
-    return v
-
-
 def _request_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--from", dest="source", required=True, metavar="A", help="source node id")
-    p.add_argument("--to", dest="destination", required=True, metavar="B",
-                   help="destination node id")
-    p.add_argument("--planner", default=None, metavar="NAME",
-                   help="planner back-end (default: mixed if registered, else exact)")
-    p.add_argument("--payload", type=float, default=0.0, metavar="KG", help="parcel mass")
-    p.add_argument("--soc", type=float, default=1.0, metavar="X", help="SoC at departure")
+    from gcs.cmd_plan import add_request_options
+
+    add_request_options(p, required=True)
     p.add_argument("--fly-clearance", type=float, default=2.0, metavar="M",
                    help="flight height above the roofs (default 2 m)")
     p.add_argument("--reserve-margin", type=float, default=0.1, metavar="X",
@@ -112,14 +99,6 @@ def _network(args: argparse.Namespace) -> tuple[Any, Any, DroneProfile]:
     from gcs.cmd_map import network_from_args
 
     return network_from_args(args)
-
-
-def default_planner() -> str:
-    """``mixed`` when registered, else ``exact``."""
-    from planners.registry import backends
-
-    names = [b.name for b in backends()]
-    return "mixed" if "mixed" in names else "exact"
 
 
 def _plan(args: argparse.Namespace, graph: Any, profile: DroneProfile) -> tuple[str, Request, Any]:

@@ -5,17 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-
-def _speedup(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        msg = f"--speedup: {text!r} is not a number"
-        raise argparse.ArgumentTypeError(msg) from None
-    if not value > 0:
-        msg = f"--speedup: must be > 0, got {value:g}"
-        raise argparse.ArgumentTypeError(msg)
-    return value
+from gcs.cli import positive_number
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -30,7 +20,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle", action="append", default=None, metavar="URL",
                    help="vehicle URL to connect at start (sim, mavlink:<conn>, tello:<ip>); "
                    "repeat for several (default: sim)")
-    p.add_argument("--speedup", type=_speedup, default=10.0, metavar="K",
+    p.add_argument("--speedup", type=positive_number, default=10.0, metavar="K",
                    help="simulators run K times faster than real time (default 10)")
     p.add_argument("--from", dest="source", default=None, metavar="A",
                    help="pre-filled source node (default: a pair that needs a stop or two)")
@@ -47,7 +37,7 @@ def cmd_gcs(args: argparse.Namespace) -> int:
     from gcs.cmd_map import network_from_args
     from gcs.tui.app import GcsSetup, SkywayApp
     from gcs.tui.demo import demo_pair
-    from planners.registry import backends
+    from planners.registry import backends, default_planner
 
     if args.json:
         msg = "--json: the ground station is interactive; use 'skyway fly --json' instead"
@@ -61,8 +51,6 @@ def cmd_gcs(args: argparse.Namespace) -> int:
         if node is not None and node not in graph:
             msg = f"{opt}: no node {node!r} in map {city.name!r}"
             raise UsageError(msg)
-    from gcs.cmd_fly import default_planner
-
     planner = args.planner or default_planner()
     source, destination = args.source, args.destination
     if source is None or destination is None:

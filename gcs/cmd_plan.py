@@ -29,12 +29,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
     p = sub.add_parser("plan", parents=[common], help="plan a delivery (or a batch of them)")
     add_network_options(p)
-    p.add_argument("--from", dest="source", metavar="A", help="source rooftop (node id)")
-    p.add_argument("--to", dest="destination", metavar="B", help="destination rooftop (node id)")
-    p.add_argument("--planner", default=None, metavar="NAME",
-                   help="back-end (see `skyway planners`; default mixed, else exact)")
-    p.add_argument("--payload", type=float, default=0.0, metavar="KG", help="payload in kg")
-    p.add_argument("--soc", type=float, default=1.0, metavar="X", help="SoC at departure (0-1)")
+    add_request_options(p, required=False)
     p.add_argument("--depart", type=float, default=0.0, metavar="S",
                    help="departure, seconds after the epoch")
     p.add_argument("--deadline", type=float, default=None, metavar="S",
@@ -47,12 +42,17 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     q.set_defaults(func=cmd_planners)
 
 
-def default_planner() -> str:
-    """``mixed`` when it is registered, else ``exact``."""
-    from planners.registry import backends
-
-    names = [b.name for b in backends()]
-    return "mixed" if "mixed" in names else "exact"
+def add_request_options(p: argparse.ArgumentParser, *, required: bool) -> None:
+    """The request options ``plan``, ``fly`` and ``export`` share: --from, --to, --planner,
+    --payload, --soc."""
+    p.add_argument("--from", dest="source", required=required, metavar="A",
+                   help="source rooftop (node id)")
+    p.add_argument("--to", dest="destination", required=required, metavar="B",
+                   help="destination rooftop (node id)")
+    p.add_argument("--planner", default=None, metavar="NAME",
+                   help="back-end (see `skyway planners`; default mixed, else exact)")
+    p.add_argument("--payload", type=float, default=0.0, metavar="KG", help="payload in kg")
+    p.add_argument("--soc", type=float, default=1.0, metavar="X", help="SoC at departure (0-1)")
 
 
 def cmd_planners(args: argparse.Namespace) -> int:
@@ -84,7 +84,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     from gcs.cmd_map import network_from_args
     from planners.plan import Request
-    from planners.registry import make_planner
+    from planners.registry import default_planner, make_planner
 
     name = args.planner or default_planner()
     _city, graph, profile = network_from_args(args)

@@ -11,7 +11,7 @@ from planners.energy import (
     load_profile,
 )
 from planners.plan import Infeasible, Plan, PlanResult, Request, RequestError, Stop
-from planners.registry import Backend, Planner, backends, make_planner
+from planners.registry import Backend, Planner, backends, default_planner, make_planner
 from planners.verify import Violation, verify
 
 __all__ = [
@@ -30,6 +30,7 @@ __all__ = [
     "Violation",
     "backends",
     "charge_time",
+    "default_planner",
     "flight_soc",
     "flight_time",
     "load_profile",

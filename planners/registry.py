@@ -67,6 +67,12 @@ def backends() -> list[Backend]:
     return list(_BACKENDS.values())
 
 
+def default_planner() -> str:
+    """The back-end used when none is named: ``mixed`` when registered, else ``exact``."""
+    _load()
+    return "mixed" if "mixed" in _BACKENDS else "exact"
+
+
 def make_planner(name: str, graph: Any, profile: DroneProfile) -> Planner:
     """A planner of back-end ``name`` for ``graph`` and ``profile``."""
     _load()

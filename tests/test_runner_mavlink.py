@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
-from gcs.cmd_fly import default_planner, log_writer, vehicle_options
+from gcs.cmd_fly import log_writer, vehicle_options
 from gcs.flightlog import FlightLog, read_log, summarize
 from gcs.runner import (
     Charging,
@@ -34,7 +34,7 @@ from links import LandedState, open_vehicle
 from links.mavsim import MavSim
 from planners.energy import DroneProfile
 from planners.plan import Plan, Request
-from planners.registry import make_planner
+from planners.registry import default_planner, make_planner
 from tests.test_runner_sim import sydney_network, two_stop_request
 
 # MAVLink telemetry is paced by the wall clock (as a GCS sees it) while the vehicle's clock

@@ -17,7 +17,7 @@ from typing import Any
 
 import pytest
 
-from gcs.cmd_fly import default_planner, log_writer, vehicle_options
+from gcs.cmd_fly import log_writer, vehicle_options
 from gcs.flightlog import FlightLog, read_log, summarize
 from gcs.runner import (
     Aborted,
@@ -40,7 +40,7 @@ from maps.load import load_map
 from maps.network import build_network
 from planners.energy import DEFAULT_PROFILE, DroneProfile, flight_soc, load_profile
 from planners.plan import Plan, Request
-from planners.registry import make_planner
+from planners.registry import default_planner, make_planner
 
 SPEEDUP = 75.0
 MARGIN = RunnerOptions().reserve_margin
