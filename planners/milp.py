@@ -32,7 +32,6 @@ from __future__ import annotations
 import itertools
 import os
 import sys
-import time
 import warnings
 from dataclasses import dataclass, field
 
@@ -48,8 +47,9 @@ from planners.energy import (
     time_from_empty,
 )
 from planners.mixed import MixedPlanner, Schedule, overlaps, path_data, timeline
-from planners.plan import Infeasible, Plan, PlanResult, Request
+from planners.plan import Plan, PlanResult, Request
 from planners.registry import register
+from planners.timeline import request_problem, stay, timed
 
 MAX_NODES = 30
 MAX_EDGES = 120
@@ -110,7 +110,10 @@ class MilpPlanner:
 
     def plan(self, request: Request) -> PlanResult:
         """The optimal plan for ``request``, or ``Infeasible`` with a reason."""
-        t0 = time.perf_counter()
+        return timed(self.name, request, self._solve)
+
+    def _solve(self, request: Request) -> Plan | str:
+        """The bounded model first when ``mixed`` gives an incumbent, else the unbounded one."""
         result: Plan | str | None = None
         if self.incumbent and too_large(self.graph) is None:
             # A feasible plan from ``mixed`` bounds the horizon, which tightens every big-M;
@@ -125,15 +128,7 @@ class MilpPlanner:
                     result = None
         if result is None:
             result = self._plan(request)
-        ms = (time.perf_counter() - t0) * 1000.0
-        if isinstance(result, Plan):
-            return Plan(planner=self.name, source=result.source, destination=result.destination,
-                        depart_s=result.depart_s, arrive_s=result.arrive_s,
-                        flight_s=result.flight_s, charge_s=result.charge_s,
-                        wait_s=result.wait_s, path=result.path, stops=result.stops,
-                        solve_ms=ms, soc_arrive=result.soc_arrive)
-        return Infeasible(planner=self.name, reason=result, source=request.source,
-                          destination=request.destination, solve_ms=ms)
+        return result
 
     def _plan(self, request: Request, horizon_s: float | None = None) -> Plan | str:
         G, prof = self.graph, self.profile
@@ -141,17 +136,12 @@ class MilpPlanner:
         if refused:
             return refused
         import cvxpy as cp
-        for key in ("source", "destination"):
-            node = getattr(request, key)
-            if node not in G:
-                return f"unknown node {node!r} ({key})"
+        bad = request_problem(G, prof, request)
+        if bad is not None:
+            return bad
         src, dst = request.source, request.destination
-        if request.soc < prof.reserve:
-            return f"departure SoC {request.soc:g} is below the reserve {prof.reserve:g}"
         if src == dst:
-            return Plan(planner=self.name, source=src, destination=dst,
-                        depart_s=request.depart_s, arrive_s=request.depart_s, flight_s=0.0,
-                        charge_s=0.0, wait_s=0.0, path=(src,), soc_arrive=request.soc)
+            return stay(self.name, request)
         if not nx.has_path(G, src, dst):
             return f"no path from {src!r} to {dst!r} in the network (no-fly zones or obstacles)"
 

@@ -69,7 +69,7 @@ import numpy as np
 from planners.energy import DroneProfile, flight_soc, flight_time, time_from_empty
 from planners.plan import Plan, PlanResult, Request, Stop
 from planners.registry import register
-from planners.timeline import assemble, landing, stay, timed
+from planners.timeline import assemble, landing, request_problem, stay, timed
 
 # Slack added to SoC targets so that rounding never lands a hair under the reserve.
 _SOC_EPS = 1e-12
@@ -965,12 +965,9 @@ class MixedPlanner:
 
     def _plan(self, request: Request) -> Plan | str:
         G, prof = self.graph, self.profile
-        for key in ("source", "destination"):
-            node = getattr(request, key)
-            if node not in G:
-                return f"unknown node {node!r} ({key})"
-        if request.soc < prof.reserve:
-            return f"departure SoC {request.soc:g} is below the reserve {prof.reserve:g}"
+        bad = request_problem(G, prof, request)
+        if bad is not None:
+            return bad
         if request.source == request.destination:
             return stay(self.name, request)
         budget = [self.max_lp]

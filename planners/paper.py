@@ -32,8 +32,8 @@ tables, bit for bit (tests); cached reach tables and small networks still use th
 
 from __future__ import annotations
 
+import dataclasses
 import math
-import time
 from typing import Any
 
 import numpy as np
@@ -50,6 +50,7 @@ from planners.search import (
     gap_of,
     network_index,
 )
+from planners.timeline import assemble, stay, timed
 
 _EPS = 1e-12
 
@@ -89,22 +90,15 @@ class PaperPlanner:
 
     def plan(self, request: Request) -> PlanResult:
         """A plan by the greedy rule, or why it found none."""
-        t0 = time.perf_counter()
-        out = self._plan(request)
-        ms = (time.perf_counter() - t0) * 1e3
-        if isinstance(out, Infeasible):
-            return Infeasible(planner=self.name, reason=out.reason, source=request.source,
-                              destination=request.destination, solve_ms=ms)
-        return Plan(planner=out.planner, source=out.source, destination=out.destination,
-                    depart_s=out.depart_s, arrive_s=out.arrive_s, flight_s=out.flight_s,
-                    charge_s=out.charge_s, wait_s=out.wait_s, path=out.path, stops=out.stops,
-                    solve_ms=ms, soc_arrive=out.soc_arrive)
+        return timed(self.name, request, self._plan)
 
     def _plan(self, req: Request) -> Plan | Infeasible:
         idx, p = self.idx, self.profile
         bad = check_request(idx, req, self.name)
         if bad is not None:
             return bad
+        if req.source == req.destination:
+            return stay(self.name, req)  # as every back-end: delivered where it stands
         src, dst = idx.index[req.source], idx.index[req.destination]
         speed, reserve = p.speed_mps, p.reserve
         per_m = idx.drain(req.payload_kg) / speed
@@ -127,12 +121,9 @@ class PaperPlanner:
                 arrive = t + dd / speed
                 if req.deadline_s is not None and arrive > req.deadline_s + 1e-9:
                     return Infeasible(planner=self.name, reason=deadline_reason(req, arrive))
-                return Plan(planner=self.name, source=req.source, destination=req.destination,
-                            depart_s=req.depart_s, arrive_s=arrive, flight_s=length / speed,
-                            charge_s=sum(s.charge_s for s in stops),
-                            wait_s=sum(s.wait_s for s in stops),
-                            path=tuple(idx.ids[i] for i in path), stops=tuple(stops),
-                            soc_arrive=soc - dd * per_m)
+                return assemble(self.name, req, [idx.ids[i] for i in path], stops,
+                                arrive_s=arrive, flight_s=length / speed,
+                                soc_arrive=soc - dd * per_m)
             if pick is None:
                 here = idx.ids[cur]
                 why = (f"the paper heuristic is stuck at {here!r} with soc {soc:.3f}: no charging "
@@ -141,11 +132,8 @@ class PaperPlanner:
                 return Infeasible(planner=self.name, reason=diagnose(idx, req, fallback=why))
             m, dist, lift, arrive, hop = pick
             if stops and lift > t + _EPS:  # wait at the current stop for m to be free
-                last = stops[-1]
-                stops[-1] = Stop(node=last.node, arrive_s=last.arrive_s,
-                                 soc_arrive=last.soc_arrive, wait_s=last.wait_s + (lift - t),
-                                 charge_s=last.charge_s, depart_s=lift,
-                                 soc_depart=last.soc_depart)
+                stops[-1] = dataclasses.replace(stops[-1], wait_s=stops[-1].wait_s + (lift - t),
+                                                depart_s=lift)
             path += hop[1:]
             length += dist
             soc_in = soc - dist * per_m - p.stop_soc

@@ -3,19 +3,35 @@
 Every back-end ends the same way: for each landing it knows the touchdown (time, SoC), the SoC it
 lifts off with and either the wait or the lift-off time; the charging in between comes from
 planners.energy, the one energy model, and the plan's totals are the stops' sums. Then the
-whole call is timed and stamped on the result. Keeping that here means ``exact``, ``mixed`` and
-the back-ends built on them report plans the same way (``planners.mixed.timeline``, the path walk
-that ``milp`` shares, builds its stops and plan with ``landing`` and ``assemble``).
+whole call is timed and stamped on the result. Keeping that here means ``exact``, ``mixed``,
+``paper`` and ``milp`` report plans the same way (``planners.mixed.timeline``, the path walk
+that ``milp`` shares, builds its stops and plan with ``landing`` and ``assemble``; ``paper``
+assembles its own stops, whose charging a busy pad may cut short). The graph back-ends also
+share their up-front request check, ``request_problem``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Container, Sequence
 
 from planners.energy import DroneProfile, charge_time
 from planners.plan import Infeasible, Plan, PlanResult, Request, Stop
+
+
+def request_problem(nodes: Container[str], profile: DroneProfile, request: Request) -> str | None:
+    """Why ``request`` cannot be planned on a network of ``nodes`` at all, or None.
+
+    An end that is not a node (named with its field), then a departure SoC below the reserve.
+    The graph back-ends (``mixed``, ``milp``) check this before any search.
+    """
+    for key, node in (("source", request.source), ("destination", request.destination)):
+        if node not in nodes:
+            return f"unknown node {node!r} ({key})"
+    if request.soc < profile.reserve:
+        return f"departure SoC {request.soc:g} is below the reserve {profile.reserve:g}"
+    return None
 
 
 def landing(
@@ -83,4 +99,4 @@ def timed(
                       destination=request.destination, solve_ms=ms)
 
 
-__all__ = ["assemble", "landing", "stay", "timed", "with_solve_ms"]
+__all__ = ["assemble", "landing", "request_problem", "stay", "timed", "with_solve_ms"]

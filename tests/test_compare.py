@@ -112,3 +112,19 @@ def test_cli_bad_input_exits_2(argv: list[str], culprit: str,
     assert main(["compare", "--map", "testbed", *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert culprit in err and len(err.splitlines()) == 1
+
+
+def test_every_back_end_delivers_in_place_when_source_is_destination() -> None:
+    """A request from a rooftop to itself is a plan with no flight in every back-end."""
+    from planners.plan import Plan, Request
+    from planners.registry import backends, make_planner
+
+    g = random_network(3, 12, side_m=1500.0, busy_p=0.0)
+    node = sorted(g.nodes)[3]
+    req = Request(node, node, soc=0.6, depart_s=40.0)
+    for b in backends():
+        out = make_planner(b.name, g, PROFILE).plan(req)
+        assert isinstance(out, Plan), (b.name, out)
+        assert out.path == (node,) and out.stops == (), b.name
+        assert out.arrive_s == 40.0 and out.flight_s == 0.0, b.name
+        assert out.soc_arrive == 0.6, b.name
