@@ -357,7 +357,9 @@ class _Display:
                 self.live.update(self.line)
             return
         if isinstance(ev, r.Charging):
-            self.line = (f"charging at {ev.node}: SoC {ev.soc:5.1%} -> {ev.target:5.1%}, "
+            what = ("waiting out the planned charge (this vehicle cannot charge)"
+                    if ev.simulated else "charging")
+            self.line = (f"{what} at {ev.node}: SoC {ev.soc:5.1%} -> {ev.target:5.1%}, "
                          f"done at {ev.eta_s:.0f} s")
             if self.live is not None:
                 self.live.update(self.line)
