@@ -624,9 +624,10 @@ class MixedPlanner:
         full = 1.0 - prof.reserve
         first = request.soc - prof.reserve
 
-        def limit(u: str, v: str) -> float:
-            cap = first if u == src else full
-            return cap - (0.0 if v == dst else prof.stop_soc)
+        def limit(u: str, _v: str) -> float:
+            # What any feasible route's segment can cost: a node flown over pays no landing,
+            # so the stop's cost is the timing LP's to price, not this pruning bound's.
+            return first if u == src else full
 
         used: dict[tuple[str, str], int] = {}
 

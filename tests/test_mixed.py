@@ -239,3 +239,38 @@ def _check_candidates(g: nx.Graph, planner: MixedPlanner, req: Request) -> None:
         assert got == pytest.approx(best, rel=1e-12)
         used.update(frozenset(e) for e in itertools.pairwise(path))
     assert sum(g.edges[e]["length"] for e in itertools.pairwise(paths[0])) == pytest.approx(first)
+
+
+def test_a_segment_into_a_node_flown_over_may_use_the_whole_battery() -> None:
+    """A->B->C with no stop: the first hop leaves less than a landing's SoC above the reserve,
+    which is fine because B is flown over. (A bound that charged every hop a landing refused
+    such routes; on the test bed, A->H at 11 % on a Tello EDU.)"""
+    g = network({"A": (0, 0, 0), "B": (590, 0, 0), "C": (600, 0, 0)}, [("A", "B"), ("B", "C")])
+    # 600 m at 0.1 %/m = 0.6 SoC; from 0.7 that ends at 0.1, the reserve; A->B alone leaves
+    # 0.11, under the reserve plus a landing (0.12): fine, B is flown over.
+    req = Request("A", "C", soc=0.7)
+    res = _plan(g, req)
+    assert res.path == ("A", "B", "C") and res.stops == ()
+    assert res.arrive_s == pytest.approx(60.0)
+    exact = ExactPlanner(g, PROFILE).plan(req)
+    assert isinstance(exact, Plan) and exact.arrive_s == pytest.approx(res.arrive_s)
+
+
+def test_near_the_reserve_mixed_solves_every_test_bed_request_exact_solves() -> None:
+    from maps.load import load_map
+    from maps.network import build_network
+    from planners.energy import PROFILES
+
+    prof = PROFILES["tello-edu"]
+    g = build_network(load_map("testbed"), width_m=prof.width_m)
+    mixed, exact = MixedPlanner(g, prof), ExactPlanner(g, prof)
+    checked = 0
+    for a, b in itertools.permutations(sorted(g.nodes), 2):
+        for extra in (0.0005, 0.001, 0.002, 0.005, 0.01):
+            req = Request(a, b, soc=prof.reserve + extra)
+            want, got = exact.plan(req), mixed.plan(req)
+            if isinstance(want, Plan):
+                checked += 1
+                assert isinstance(got, Plan), (req, got)
+                assert got.arrive_s <= want.arrive_s * 1.01 + 1e-9, (req, got, want)
+    assert checked > 50
