@@ -219,8 +219,9 @@ def _check_candidates(g: nx.Graph, planner: MixedPlanner, req: Request) -> None:
     used: set[frozenset[str]] = set()
 
     def weight(u: str, v: str, d: dict[str, float]) -> float | None:
+        # a segment can cost at most the battery above the reserve (from the source: the
+        # request's SoC); a node flown over pays no landing
         cap = (req.soc if u == req.source else 1.0) - PROFILE.reserve
-        cap -= 0.0 if v == req.destination else PROFILE.stop_soc
         if d["length"] * per_m > cap + 1e-12:
             return None
         return d["length"] * (1.0 + planner.penalty * (frozenset((u, v)) in used))
