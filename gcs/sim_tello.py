@@ -51,6 +51,10 @@ def register(group: Any, common: argparse.ArgumentParser) -> None:
     p.add_argument("--cm-per-m", type=float, default=100.0, metavar="S",
                    help="test-bed centimetres per map metre (default 100)")
     p.add_argument("--soc", type=float, default=1.0, metavar="X", help="battery at start")
+    p.add_argument("--state-hz", type=float, default=None, metavar="HZ",
+                   help="state packets per wall second (default: a Tello's 10 Hz of emulated "
+                        "time, at most 50 Hz: at a speedup the link then waits as long in "
+                        "vehicle time for its state as with a real Tello)")
     p.set_defaults(func=_cmd_sim_tello, map=DEFAULT_MAP)
 
 
@@ -68,6 +72,10 @@ def _cmd_sim_tello(args: argparse.Namespace) -> int:
     if not args.cm_per_m > 0:
         msg = f"--cm-per-m must be > 0, got {args.cm_per_m}"
         raise UsageError(msg)
+    state_hz = args.state_hz or min(10.0 * args.speedup, 50.0)
+    if not 0.0 < state_hz <= 1000.0:
+        msg = f"--state-hz must be in (0, 1000], got {args.state_hz}"
+        raise UsageError(msg)
     if not 0.0 < args.soc <= 1.0:
         msg = f"--soc must be in (0, 1], got {args.soc}"
         raise UsageError(msg)
@@ -83,7 +91,7 @@ def _cmd_sim_tello(args: argparse.Namespace) -> int:
     profile = load_profile(args.drone or "tello-edu")
     emu = TelloEmulator(host=args.host, port=args.port or DEFAULT_PORT, pads=pads,
                         start_pad=args.start_pad, profile=profile, soc=args.soc,
-                        speedup=args.speedup)
+                        speedup=args.speedup, state_hz=state_hz)
     try:
         emu.start()
     except OSError as exc:
