@@ -70,6 +70,11 @@ class Kinematics:
     target: tuple[float, float, float] | None = None
     velocity: tuple[float, float, float] | None = None  # ENU m/s, instead of a target
     velocity_until: float = 0.0  # simulated time when an un-renewed velocity command lapses
+    # The target the current move was classified for, and whether it is a near-vertical one:
+    # decided once per target, from where the move began, so that a sloped hop that drifts a
+    # little steeper on the way does not drop to the climb rate for the rest of it.
+    _aimed: tuple[float, float, float] | None = field(default=None, init=False, repr=False)
+    _aim_vertical: bool = field(default=False, init=False, repr=False)
     _drain: Callable[[DroneProfile, float], float] = field(init=False, repr=False)
     _charge: Callable[[DroneProfile, float, float | None], float] = field(init=False, repr=False)
 
@@ -223,10 +228,12 @@ class Kinematics:
             a = self.max_accel
             vmag = min(self.cruise_mps, math.sqrt(2.0 * a * dist) * 0.9, dist / dt)
             ux, uy, uz = ex / dist, ey / dist, ez / dist
+            if self.target != self._aimed:
+                self._aimed, self._aim_vertical = self.target, abs(uz) > VERTICAL_MOVE_UZ
             # Climb and descent rates bound take-offs, landings and near-vertical moves only: a
             # sloped roof-to-roof segment is flown along the line at cruise speed, as the energy
             # model prices it (length / speed_mps), so that a plan and a flight agree.
-            vertical = abs(uz) > VERTICAL_MOVE_UZ or s.landed in (
+            vertical = self._aim_vertical or s.landed in (
                 LandedState.LANDING, LandedState.TAKEOFF,
             )
             if vertical:

@@ -121,6 +121,33 @@ def test_bounded_acceleration_and_cruise_speed() -> None:
     assert top == pytest.approx(PROFILE.speed_mps, rel=1e-6)
 
 
+@pytest.mark.parametrize("slope", [0.3, 0.85, 0.89, -0.85, -0.89])
+def test_a_sloped_hop_is_flown_at_cruise_all_the_way(slope: float) -> None:
+    """A roof-to-roof hop under the near-vertical threshold (0.9) flies along the line at
+    cruise, as the energy model prices it, even when the vehicle drifts a little steeper on the
+    way; the climb rate bounds only near-vertical moves."""
+    k = Kinematics(PROFILE)
+    k.state.armed, k.state.z, k.state.landed = True, 10.0, LandedState.IN_AIR
+    # Blending in from a level hop at cruise: the vehicle runs on ahead of the sloped line,
+    # so the line from it to the target turns steeper than the hop for a while.
+    k.state.z, k.state.vx = 200.0, PROFILE.speed_mps
+    length = 100.0
+    dz = slope * length
+    k.set_target(math.sqrt(length**2 - dz**2), 0.0, 200.0 + dz)
+    t = 0.0
+    while k.distance_to(*k.target or (0.0, 0.0, 0.0)) > 0.5 and t < 200.0:
+        k.step(0.02)
+        t += 0.02
+    # L / cruise plus the turn and the braking (2 s each at most)
+    assert t <= length / PROFILE.speed_mps + 4.5, t
+    steep = Kinematics(PROFILE)
+    steep.state.armed, steep.state.z, steep.state.landed = True, 10.0, LandedState.IN_AIR
+    steep.set_target(10.0, 0.0, 110.0)  # 0.995: near vertical, the climb rate bounds it
+    for _ in range(500):
+        steep.step(0.02)
+        assert steep.state.vz <= steep.climb_mps + 1e-9
+
+
 def test_arm_refused_below_reserve_and_failsafe_lands() -> None:
     async def fly() -> None:
         v = make(soc=PROFILE.reserve - 0.01)
