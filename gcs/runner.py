@@ -515,6 +515,8 @@ class MissionRunner:
                 why, s.replan_why = s.replan_why, None
                 if not await self._replan(nxt, tel.soc, why, airborne=True):
                     await self._recover(nxt, why)
+                else:
+                    await self._over(nxt)
                 continue
             if s.idx in tl.stop_at:
                 await self._stop(nxt, plan.stops[tl.stop_at[s.idx]])
@@ -675,6 +677,24 @@ class MissionRunner:
         tl = self._s.timeline
         later = [k for i, k in tl.stop_at.items() if i > self._s.idx]
         return min(later) if later else len(self._s.plan.stops)
+
+    async def _over(self, node: str) -> None:
+        """Get over ``node``'s fly point if the vehicle is not there (or on its roof).
+
+        A node flown past is handed over early, on a line that suits the old next hop. After
+        a replan in the air the new first hop starts at the node, and from the hand-over point
+        its line may cut through the node's roof (say, towards a lower rooftop), so the
+        vehicle first flies to where the new plan begins."""
+        tel = self._tel()
+        if tel.landed == LandedState.ON_GROUND:
+            return
+        x, y, z = self._target(node)
+        if math.dist((tel.x, tel.y, tel.z), (x, y, z)) <= self.options.arrive_tolerance_m:
+            return
+        await self._command(lambda: self.vehicle.goto(
+            x, y, z, speed_mps=self.profile.speed_mps,
+            tolerance_m=self.options.arrive_tolerance_m,
+        ))
 
     async def _touch_down(self, node: str) -> None:
         tel = self._tel()

@@ -377,3 +377,38 @@ def test_without_charging_the_planners_only_plan_what_the_battery_reaches(
         out = make_planner(name, bare, prof).plan(short)
         assert isinstance(out, Plan) and out.charge_s == 0.0, (name, out)
         assert all(st.soc_depart <= st.soc_arrive + 1e-9 for st in out.stops)
+
+
+def test_after_a_replan_in_the_air_the_new_plan_starts_over_the_node(
+    sydney: tuple[Any, DroneProfile],
+) -> None:
+    """A node flown past is handed over early, on the line to the old next hop. When the runner
+    replans there in the air, the new first hop starts from the node's fly point, not from the
+    hand-over point (from which its line may cut the node's roof)."""
+    graph, profile = sydney
+    req, plan = two_stop_request(graph, profile)
+    passed = plan.path[1]
+    assert passed not in {s.node for s in plan.stops}  # flown past, not landed on
+    seen: list[tuple[str, str, float]] = []
+
+    def hook(runner: MissionRunner, ev: Event) -> None:
+        if isinstance(ev, LegStarted) and not seen:
+            runner.mark_busy(plan.stops[0].node, (0.0, 1e6))  # the plan must change
+        if isinstance(ev, Replanned | LegStarted | StopReached):
+            tel = runner.vehicle.telemetry
+            node = ev.frm if isinstance(ev, LegStarted) else (
+                ev.at if isinstance(ev, Replanned) else ev.node)
+            a = graph.nodes[node]
+            off = math.dist((tel.x, tel.y, tel.z), (a["x"], a["y"], a["z"] + 2.0))
+            seen.append((ev.kind, node, off))
+            if isinstance(ev, LegStarted) and node == passed:
+                runner.abort()  # seen what matters: land at the nearest rooftop
+
+    # 10x: a replan's solve (milliseconds of wall time) is far inside the hover allowance, so
+    # the runner replans in the air instead of landing for it
+    res, _events, _tel = asyncio.run(fly(graph, profile, req, plan, hook=hook, speedup=10.0))
+    kinds = [(k, n) for k, n, _ in seen]
+    assert ("replanned", passed) in kinds and ("stop_reached", passed) not in kinds, seen
+    leg = next(off for k, n, off in seen if k == "leg_started" and n == passed)
+    assert leg <= RunnerOptions().arrive_tolerance_m + 0.5, seen
+    assert res.outcome == "aborted" and res.min_soc >= profile.reserve
