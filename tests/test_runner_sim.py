@@ -396,6 +396,7 @@ def test_after_a_replan_in_the_air_the_new_plan_starts_over_the_node(
             runner.mark_busy(plan.stops[0].node, (0.0, 1e6))  # the plan must change
         if isinstance(ev, Replanned | LegStarted | StopReached):
             tel = runner.vehicle.telemetry
+            assert tel is not None
             node = ev.frm if isinstance(ev, LegStarted) else (
                 ev.at if isinstance(ev, Replanned) else ev.node)
             a = graph.nodes[node]
