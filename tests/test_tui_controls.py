@@ -1,5 +1,6 @@
 """Pilot tests of the ground station's controls: map zoom, pan and picking, compare, help,
-command palette, the MAVProxy command bar on ``sim``, failed connections, and ``skyway gcs``."""
+command palette, the MAVProxy command bar on ``sim``, pads marked busy or free from the command
+bar (before planning and mid-flight), failed connections, and ``skyway gcs``."""
 
 from __future__ import annotations
 
@@ -16,10 +17,18 @@ from textual.widgets import DataTable, Input, Static
 
 from gcs.cli import main
 from gcs.cmd_map import network_from_args
-from gcs.tui.app import GcsSetup, SkywayApp
+from gcs.tui.app import GcsSetup, SkywayApp, busy_windows
+from gcs.tui.commandbar import (
+    DEFAULT_BUSY_S,
+    CommandError,
+    CommandSuggester,
+    PadCommand,
+    VehicleCommand,
+    parse_command,
+)
 from gcs.tui.fleet import LinkState
 from gcs.tui.help import HelpScreen
-from gcs.tui.mapview import MapView
+from gcs.tui.mapview import BUSY_GLYPH, FG, FG_BUSY, MapView
 from planners.plan import Plan, Request
 from planners.registry import backends, make_planner
 from tests.test_tui_app import logged
@@ -39,6 +48,11 @@ def _data_dir(tmp_path: Any, monkeypatch: pytest.MonkeyPatch) -> None:
 @pytest.fixture(scope="module")
 def testbed() -> tuple[Any, Any, Any]:
     return network_from_args(argparse.Namespace(map="testbed", drone=None))
+
+
+@pytest.fixture(scope="module")
+def sydney() -> tuple[Any, Any, Any]:
+    return network_from_args(argparse.Namespace(map="sydney-cbd", drone=None))
 
 
 def _app(net: tuple[Any, Any, Any], **kw: Any) -> SkywayApp:
@@ -142,7 +156,8 @@ def test_help_screen_and_command_palette_list_every_action(testbed: Any) -> None
             console = Console(width=100, record=True, file=io.StringIO())
             console.print(app.screen.query_one("#help-keys", Static).content)
             keys = console.export_text()
-            for word in ("Plan", "Compare", "Fly", "Abort", "Land now", "Zoom in", "takeoff 10"):
+            for word in ("Plan", "Compare", "Fly", "Abort", "Land now", "Zoom in", "takeoff 10",
+                         "pad busy NODE [SECONDS]", "pad free NODE"):
                 assert word in keys, word
             await pilot.press("escape")
             assert not isinstance(app.screen, HelpScreen)
@@ -265,3 +280,222 @@ def test_switch_between_sim_and_a_tello_emulator_each_with_its_own_telemetry(
         asyncio.run(run())
     finally:
         emulator.close()
+
+
+# ------------------------------------------------------------------ pads busy / free (issue 6)
+NAMES = {"Tower 2": "t2", "t2": "t2", "World Tower": "world-tower", "world-tower": "world-tower"}
+
+
+@pytest.mark.parametrize(("line", "expected"), [
+    ("pad busy world-tower", PadCommand("busy", "world-tower", DEFAULT_BUSY_S,
+                                        "pad busy world-tower")),
+    ("pad busy WORLD-TOWER 90", PadCommand("busy", "world-tower", 90.0,
+                                           "pad busy WORLD-TOWER 90")),
+    ("pad busy world tower 1e2", PadCommand("busy", "world-tower", 100.0,
+                                            "pad busy world tower 1e2")),
+    # a name ending in a number is the node, not a duration
+    ("pad busy Tower 2", PadCommand("busy", "t2", DEFAULT_BUSY_S, "pad busy Tower 2")),
+    ("pad busy tower 2 30", PadCommand("busy", "t2", 30.0, "pad busy tower 2 30")),
+    ("pad free World Tower", PadCommand("free", "world-tower", 0.0, "pad free World Tower")),
+])
+def test_pad_words_parse_to_pad_commands_with_nodes_resolved(
+    line: str, expected: PadCommand,
+) -> None:
+    got = parse_command(line, names=NAMES)
+    assert got == expected and not isinstance(got, VehicleCommand)
+
+
+@pytest.mark.parametrize(("line", "needle"), [
+    ("pad busy Nowhere", "pad busy: no node or building named 'Nowhere'"),
+    ("pad busy Nowhere 60", "pad busy: no node or building named 'Nowhere'"),
+    ("pad busy world-tower soon", "pad busy: seconds 'soon' is not a number"),
+    ("pad busy world-tower -5", "pad busy: seconds must be a positive number, got '-5'"),
+    ("pad busy world-tower inf", "seconds must be a positive number"),
+    ("pad free", "pad free: name a node"),
+    ("pad frob world-tower", "pad: expected 'pad busy NODE [SECONDS]' or 'pad free NODE'"),
+    ("pad free Nowhere", "pad free: no node or building named 'Nowhere'"),
+])
+def test_bad_pad_words_say_what_is_wrong(line: str, needle: str) -> None:
+    with pytest.raises(CommandError) as exc:
+        parse_command(line, names=NAMES)
+    assert needle in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_command_bar_completes_node_names_after_a_pad_verb() -> None:
+    suggester = CommandSuggester(["pad busy ", "takeoff 10"], NAMES)
+    # the Input casefolds what was typed before asking (case-insensitive suggester)
+    assert asyncio.run(suggester.get_suggestion("pad busy wor")) == "pad busy World Tower"
+    assert asyncio.run(suggester.get_suggestion("pad free t")) == "pad free t2"
+    assert asyncio.run(suggester.get_suggestion("pad busy zz")) is None
+    assert asyncio.run(suggester.get_suggestion("pad b")) == "pad busy "
+    assert asyncio.run(suggester.get_suggestion("tak")) == "takeoff 10"
+
+
+async def _command(pilot: Any, line: str) -> None:
+    """Type a line into the command bar and press enter."""
+    bar = pilot.app.query_one("#command", Input)
+    bar.focus()
+    await pilot.pause()
+    bar.value = line
+    await pilot.press("enter")
+    await pilot.pause()
+
+
+def _cell_text(view: MapView, node: str, graph: Any) -> tuple[str, Any]:
+    """The glyph and style the map draws in the cell of ``node``."""
+    cell = view.view.cell_of(graph.nodes[node]["x"], graph.nodes[node]["y"])
+    assert cell is not None
+    col, row = cell
+    chars = [(ch, seg.style) for seg in view.redraw()[row] for ch in seg.text]
+    return chars[col]
+
+
+def test_pad_busy_before_planning_is_avoided_and_pad_free_lets_plans_use_it(sydney: Any) -> None:
+    graph = sydney[1]
+    src, dst = "world-tower", "international-tower-2"
+    pad = "international-tower-3"  # where this delivery charges on the bundled network
+    name = graph.nodes[pad]["name"]
+    windows0 = busy_windows(graph, pad)
+
+    async def run() -> None:
+        app = _app(sydney, source=src, destination=dst, planner="mixed")
+        async with app.run_test(size=SIZE) as pilot:
+            await _command(pilot, f"pad busy {name}")  # by building name, as the form takes
+            assert f"pad {pad} busy for 600 s (0:00–10:00): the next plan avoids it" \
+                in app.event_log.lines_text
+            assert app.graph is not graph and busy_windows(app.graph, pad)[-1] == (0.0, 600.0)
+            assert busy_windows(graph, pad) == windows0  # never edited in place
+            assert app.query_one(MapView).busy == (pad,)
+            app.query_one(MapView).focus()
+            await pilot.press("p")
+            await _until(pilot, lambda: app.plan is not None)
+            avoided = app.plan
+            assert avoided is not None and avoided.path[-1] == dst
+            assert pad not in [s.node for s in avoided.stops] and avoided.stops
+            assert all(not (st.node == pad and st.arrive_s < 600.0) for st in avoided.stops)
+
+            # freed with the plan shown: it is planned again and may stop there again
+            await _command(pilot, f"pad free {pad}")
+            assert f"pad {pad} free: planning the delivery shown again" in app.event_log.lines_text
+            await _until(pilot, lambda: app.plan is not avoided)
+            freed = app.plan
+            assert freed is not None and pad in [s.node for s in freed.stops]
+            assert freed.arrive_s <= avoided.arrive_s + 1e-6  # one constraint fewer
+            assert busy_windows(app.graph, pad) == ()
+            assert app.query_one(MapView).busy == ()
+            table = app.query_one("#plan-rows", DataTable)
+            assert pad in [table.get_row_at(i)[1] for i in range(table.row_count)]
+
+            # busy while it does not meet the shown plan's stop: the plan stands
+            stop = next(st for st in freed.stops if st.node == pad)
+            await _command(pilot, f"pad busy {pad} {stop.arrive_s / 2:.0f}")
+            assert app.plan is freed
+            assert app.event_log.lines_text[-1].endswith("the next plan avoids it")
+            # busy over the stop: the shown plan lands there, so it is planned again
+            await _command(pilot, f"pad busy {pad}")
+            assert f"pad {pad} busy for 600 s: the plan shown lands there; planning again" \
+                in app.event_log.lines_text
+            await _until(pilot, lambda: app.plan is not freed)
+            assert app.plan is not None and pad not in [s.node for s in app.plan.stops]
+            table = app.query_one("#plan-rows", DataTable)
+            assert pad not in [table.get_row_at(i)[1] for i in range(table.row_count)]
+
+    asyncio.run(run())
+
+
+def test_a_busy_pad_is_drawn_distinctly_until_it_is_freed(testbed: Any) -> None:
+    _, graph, _ = testbed
+    pad = "C"  # off the A -> H path: nothing else is drawn in its cell
+
+    async def run() -> None:
+        app = _app(testbed, source="A", destination="H")
+        async with app.run_test(size=SIZE) as pilot:
+            view = app.query_one(MapView)
+            glyph, _ = _cell_text(view, pad, graph)
+            assert glyph != BUSY_GLYPH
+            await _command(pilot, "pad busy rooftop c 30")
+            assert view.busy == (pad,)
+            glyph, style = _cell_text(view, pad, graph)
+            assert glyph == BUSY_GLYPH and style.color.name == FG[FG_BUSY]
+            await _command(pilot, "pad free C")
+            assert view.busy == ()
+            assert _cell_text(view, pad, graph)[0] != BUSY_GLYPH
+
+    asyncio.run(run())
+
+
+def test_bad_pad_lines_give_a_one_line_reason_and_change_nothing(testbed: Any) -> None:
+    _, graph, _ = testbed
+
+    async def run() -> None:
+        app = _app(testbed, source="A", destination="H")
+        async with app.run_test(size=SIZE) as pilot:
+            for line, reason in (
+                ("pad busy Nowhere", "command: pad busy: no node or building named 'Nowhere'"),
+                ("pad busy C soon", "command: pad busy: seconds 'soon' is not a number"),
+                ("pad busy C 0", "command: pad busy: seconds must be a positive number, "
+                                 "got '0'"),
+                ("pad", "command: pad: expected 'pad busy NODE [SECONDS]' or 'pad free NODE'"),
+                ("pad free Nowhere", "command: pad free: no node or building named 'Nowhere'"),
+            ):
+                before = len(app.event_log.lines_text)
+                await _command(pilot, line)
+                assert app.event_log.lines_text[before:] == [reason], line
+            assert app.graph is graph and app.query_one(MapView).busy == ()
+            # freeing a pad that is not busy says so and leaves the network alone
+            assert busy_windows(graph, "C") == ()
+            await _command(pilot, "pad free C")
+            assert app.event_log.lines_text[-1] == "pad C was not busy" and app.graph is graph
+
+    asyncio.run(run())
+
+
+def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
+    sydney: Any,
+) -> None:
+    _, graph, _ = sydney
+    src, dst = "world-tower", "international-tower-2"
+
+    async def run() -> None:
+        app = _app(sydney, vehicles=("sim",), source=src, destination=dst, planner="mixed",
+                   speedup=15.0)
+        async with app.run_test(size=SIZE) as pilot:
+            slot = next(iter(app.slots.values()))
+            await _until(pilot, lambda: slot.state == LinkState.CONNECTED)
+            app.action_plan()
+            await _until(pilot, lambda: app.plan is not None)
+            plan = app.plan
+            assert plan is not None and plan.stops
+            first = plan.stops[0].node
+            assert plan.path[1] != first  # a node to replan at before the stop
+            app.action_fly()
+            await _until(pilot, lambda: any(line.startswith("leg 1/")
+                                            for line in app.event_log.lines_text))
+            runner = app.runner
+            assert runner is not None
+            await _command(pilot, f"pad busy {first}")
+            assert f"pad {first} busy for 600 s: replanning at the next node" \
+                in app.event_log.lines_text
+            assert app.query_one(MapView).busy == (first,)
+            assert app.graph is graph  # the mission's network changed, not the app's
+            await _until(pilot, lambda: app.runner is None, 60)
+            result = app.result
+            assert result is not None and result.delivered, result
+            replans = [line for line in app.event_log.lines_text
+                       if line.startswith(f"replanned at {plan.path[1]} (pad {first} busy")]
+            assert replans, app.event_log.lines_text
+            assert first not in [s.node for s in result.stops]
+            table = app.query_one("#plan-rows", DataTable)
+            rows = [table.get_row_at(i)[1] for i in range(table.row_count)]
+            assert first not in rows and rows[0] == plan.path[1] and rows[-1] == dst
+            # what is left of the window carries over to the next plan on the app's network
+            left = [line for line in app.event_log.lines_text
+                    if line.startswith(f"pad {first} stays busy for ")]
+            assert len(left) == 1
+            t0, t1 = busy_windows(runner.graph, first)[-1]
+            assert t1 - t0 == pytest.approx(600.0)
+            start, end = busy_windows(app.graph, first)[-1]
+            assert start == 0.0 and t1 - runner.now() <= end < t1 - t0 - 10.0
+            assert busy_windows(graph, first) == ()
+
+    asyncio.run(run())

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import threading
 import time
 from collections.abc import Iterable
@@ -21,11 +22,18 @@ from textual import on, work
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
+from textual.css.query import NoMatches
 from textual.screen import Screen
 from textual.widgets import Footer, Header, Input, TabbedContent, TabPane
 
 from gcs.tui.battery import BatteryGauge
-from gcs.tui.commandbar import CommandBar, CommandError, VehicleCommand, parse_command
+from gcs.tui.commandbar import (
+    CommandBar,
+    CommandError,
+    PadCommand,
+    VehicleCommand,
+    parse_command,
+)
 from gcs.tui.eventlog import EventLog
 from gcs.tui.fleet import LinkState, VehicleSlot, vehicle_options
 from gcs.tui.form import DeliveryForm, FormError, FormValues
@@ -35,7 +43,7 @@ from gcs.tui.plantable import CompareTable, PlanTable, clock
 from gcs.tui.scene import Scene
 from gcs.tui.telemetry import TelemetryPanel
 from links import BadVehicleUrl, LinkError
-from maps import CityMap
+from maps import CityMap, Pad
 from planners import DroneProfile, Infeasible, Plan, PlanResult, Request, RequestError
 
 LINK_STALE_S = 2.0  # no fresh telemetry (or heartbeat) for this long shows the link as lost
@@ -70,6 +78,43 @@ def node_names(graph: Any) -> dict[str, str]:
     return names
 
 
+def with_busy(graph: Any, node: str, window: tuple[float, float]) -> Any:
+    """A copy of ``graph`` on which ``node``'s pad is also busy during ``window``.
+
+    Always a new graph object, never an edit in place: planners cache tables per graph."""
+    out = graph.copy()
+    pad: Pad = out.nodes[node].get("pad") or Pad()
+    out.nodes[node]["pad"] = dataclasses.replace(pad, busy=(*pad.busy, window))
+    return out
+
+
+def without_busy(graph: Any, node: str) -> Any:
+    """A copy of ``graph`` on which ``node``'s pad has no busy window (a new graph object)."""
+    out = graph.copy()
+    pad: Pad = out.nodes[node].get("pad") or Pad()
+    out.nodes[node]["pad"] = dataclasses.replace(pad, busy=())
+    return out
+
+
+def busy_windows(graph: Any, node: str) -> tuple[tuple[float, float], ...]:
+    """``node``'s busy windows on ``graph``."""
+    pad: Pad = graph.nodes[node].get("pad") or Pad()
+    return tuple(pad.busy)
+
+
+def busy_at(graph: Any, nodes: Iterable[str], t: float) -> tuple[str, ...]:
+    """The ``nodes`` whose pad is busy at time ``t`` (sorted)."""
+    return tuple(sorted(n for n in nodes if n in graph
+                        and any(b0 <= t < b1 for b0, b1 in busy_windows(graph, n))))
+
+
+def stops_meeting(plan: Plan, node: str, window: tuple[float, float], *, after: float) -> bool:
+    """Whether ``plan`` lands on ``node`` during ``window``, at a stop not left before ``after``."""
+    t0, t1 = window
+    return any(st.node == node and st.depart_s >= after and st.arrive_s < t1
+               and t0 < st.depart_s for st in plan.stops)
+
+
 class SkywayApp(App[None]):
     """Plan a delivery on the map, fly it on a connected vehicle, and watch it."""
 
@@ -97,7 +142,8 @@ class SkywayApp(App[None]):
         ("land_now", "Land now", "Stop the mission and land where the vehicle is"),
         ("vehicles", "Vehicles", "Connect to sim, mavlink:<conn> or tello:<ip>"),
         ("focus_map", "Focus map", "Zoom and pan the map with the keys"),
-        ("command_bar", "Command bar", "Type MAVProxy words: mode, arm throttle, takeoff, land"),
+        ("command_bar", "Command bar",
+         "Type MAVProxy words (mode, arm throttle, takeoff, land) or pad busy/free NODE"),
         ("help", "Help", "List every key"),
     ]
 
@@ -116,12 +162,14 @@ class SkywayApp(App[None]):
         self.result: Any = None  # the last MissionResult
         self.runner: Any = None  # the MissionRunner in flight
         self.flight_log: Path | None = None  # the last mission's JSON Lines log
-        self._planners: dict[str, Any] = {}
+        self._planners: dict[tuple[str, float], Any] = {}
         self._planner_lock = threading.Lock()
         self._slot_seq = 0
         self._last_sample: dict[str, float] = {}
         self._next_pick = "source"
         self._charging_at: str | None = None
+        self._marked: set[str] = set()  # pads the dispatcher marked busy (shown on the map)
+        self._flight_marks: dict[str, float] = {}  # marked mid-flight: node -> end, mission time
         from planners import backends
 
         self.backend_names = [b.name for b in backends()]
@@ -154,7 +202,7 @@ class SkywayApp(App[None]):
             log = EventLog(id="log")
             log.border_title = "events"
             yield log
-        yield CommandBar(id="command")
+        yield CommandBar(names=self.names, id="command")
         yield Footer()
 
     def on_mount(self) -> None:
@@ -166,6 +214,7 @@ class SkywayApp(App[None]):
         for url in self.setup.vehicles:
             self.connect_vehicle(url)
         self.set_interval(0.25, self._check_links)
+        self.set_interval(0.5, self._sync_busy)
 
     # ------------------------------------------------------------------------------- helpers
     @property
@@ -193,19 +242,22 @@ class SkywayApp(App[None]):
         except Exception:
             return
 
-    def _planner(self, name: str) -> Any:
-        """A planner of back-end ``name`` for this network, made once (it may precompute).
+    def _planner(self, name: str, payload_kg: float = 0.0) -> Any:
+        """A planner of back-end ``name`` for this network, made once per payload (it may
+        precompute).
 
-        It plans with the reserve raised by the runner's margin, as ``skyway fly`` does, so that
-        the flown SoC stays above the reserve."""
+        It plans with the reserve raised by the runner's margin for that payload, as ``skyway
+        fly`` does, so that the flown SoC stays above the reserve."""
         from gcs.runner import RunnerOptions, planning_profile
         from planners import make_planner
 
+        key = (name, payload_kg)
         with self._planner_lock:
-            if name not in self._planners:
-                profile = planning_profile(self.profile, RunnerOptions().reserve_margin)
-                self._planners[name] = make_planner(name, self.graph, profile)
-            return self._planners[name]
+            if key not in self._planners:
+                profile = planning_profile(self.profile, RunnerOptions().reserve_margin,
+                                           payload_kg=payload_kg)
+                self._planners[key] = make_planner(name, self.graph, profile)
+            return self._planners[key]
 
     def _form_request(self) -> tuple[FormValues, Request] | None:
         """The form's request, or None with the reason shown in the form."""
@@ -242,12 +294,20 @@ class SkywayApp(App[None]):
 
     @work(thread=True, exclusive=True, group="plan")
     def _plan_job(self, planner: str, request: Request) -> None:
+        graph = self.graph
         try:
-            result: PlanResult = self._planner(planner).plan(request)
+            result: PlanResult = self._planner(planner, request.payload_kg).plan(request)
         except (KeyError, ValueError) as exc:  # unknown back-end or node, named in the message
             result = Infeasible(planner=planner, reason=str(exc).strip("'\""),
                                 source=request.source, destination=request.destination)
-        self.call_from_thread(self.show_result, result, request)
+        self.call_from_thread(self._planned, graph, planner, result, request)
+
+    def _planned(self, graph: Any, planner: str, result: PlanResult, request: Request) -> None:
+        """Show a plan made on ``graph``; one made before a pad changed is planned again."""
+        if graph is not self.graph:
+            self._plan_job(planner, request)
+            return
+        self.show_result(result, request)
 
     def show_result(self, result: PlanResult, request: Request) -> None:
         """Show a plan (table, map, planned SoC) or an infeasible request's reason in the form."""
@@ -284,7 +344,7 @@ class SkywayApp(App[None]):
         results: list[PlanResult] = []
         for name in self.backend_names:
             try:
-                results.append(self._planner(name).plan(request))
+                results.append(self._planner(name, request.payload_kg).plan(request))
             except (KeyError, ValueError) as exc:
                 results.append(Infeasible(planner=name, reason=str(exc)))
         self.call_from_thread(self._show_compare, results)
@@ -486,8 +546,11 @@ class SkywayApp(App[None]):
             self.log_event(f"mission failed: {type(exc).__name__}: {exc}", level="error")
             return
         finally:
+            end_t = runner.now()
             self.runner = None
             flight_log.close()
+            with contextlib.suppress(NoMatches):  # the app may be closing down
+                self._carry_marks(end_t)
         self.result = result
         level = "good" if result.delivered else "error"
         self.log_event(f"mission {result.outcome}: {result.reason or 'done'}; "
@@ -525,6 +588,9 @@ class SkywayApp(App[None]):
             path = tuple(event.plan.get("path", ()))
             self.query_one(MapView).path = path
             self.query_one(MapView).stops = tuple(s["node"] for s in event.plan.get("stops", ()))
+            if self.runner is not None:  # the table shows the plan in force
+                self.query_one(PlanTable).show(self.runner.plan, event.soc, self.leg_length,
+                                               show_timings=self.setup.show_timings)
             self.log_event(f"replanned at {event.at} ({event.why})"
                            f"{'; divert' if event.divert else ''}: {' → '.join(path)}",
                            time_s=t, level="warn")
@@ -562,11 +628,127 @@ class SkywayApp(App[None]):
     def _command_submitted(self, event: Input.Submitted) -> None:
         event.input.value = ""
         try:
-            command = parse_command(event.value)
+            command = parse_command(event.value, names=self.names)
         except CommandError as exc:
             self.log_event(f"command: {exc}", level="error")
             return
-        self.run_vehicle_command(command)
+        if isinstance(command, PadCommand):
+            self.run_pad_command(command)
+        else:
+            self.run_vehicle_command(command)
+
+    # ------------------------------------------------------------------------------- pads
+    def _idle_now(self) -> float:
+        """Plan time "now" with no mission flying: the form's departure (0 if unreadable)."""
+        try:
+            value = float(self.query_one("#depart", Input).value)
+        except ValueError:
+            return 0.0
+        return value if value >= 0.0 else 0.0
+
+    def run_pad_command(self, command: PadCommand) -> None:
+        """Mark a pad busy for a while, or free it again.
+
+        With a mission flying the runner gets the change (``mark_busy`` with mission time
+        now..now+S, or ``update_graph`` with a copy whose pad has no busy window) and replans
+        at the next node if a stop ahead conflicts. Otherwise the app's network changes, its
+        planners are dropped, and the plan shown is planned again. Never an edit in place."""
+        node = command.node
+        if node not in self.graph:
+            self.log_event(f"{command.text}: no node {node!r} on this map", level="error")
+            return
+        if command.action == "busy":
+            self._pad_busy(node, command.seconds)
+        else:
+            self._pad_free(node)
+        self._sync_busy()
+
+    def _pad_busy(self, node: str, seconds: float) -> None:
+        runner = self.runner
+        self._marked.add(node)
+        if runner is not None:
+            t0 = runner.now()
+            window = (t0, t0 + seconds)
+            hit = stops_meeting(runner.plan, node, window, after=t0)
+            runner.mark_busy(node, window)
+            self._flight_marks[node] = max(window[1], self._flight_marks.get(node, window[1]))
+            what = ("replanning at the next node" if hit
+                    else "the mission's plan does not land there")
+            self.log_event(f"pad {node} busy for {seconds:g} s: {what}", time_s=t0,
+                           level="warn" if hit else "info")
+            return
+        t0 = self._idle_now()
+        window = (t0, t0 + seconds)
+        self._set_graph(with_busy(self.graph, node, window))
+        plan = self.plan
+        if plan is not None and stops_meeting(plan, node, window, after=plan.depart_s):
+            self.log_event(f"pad {node} busy for {seconds:g} s: the plan shown lands there; "
+                           "planning again", time_s=t0, level="warn")
+            self._replan_shown()
+        else:
+            self.log_event(f"pad {node} busy for {seconds:g} s "
+                           f"({clock(window[0])}–{clock(window[1])}): the next plan avoids it",
+                           time_s=t0)
+
+    def _pad_free(self, node: str) -> None:
+        runner = self.runner
+        self._marked.discard(node)
+        self._flight_marks.pop(node, None)
+        was_busy = bool(busy_windows(self.graph, node))
+        if was_busy:
+            self._set_graph(without_busy(self.graph, node))
+        if runner is not None:
+            if busy_windows(runner.graph, node):
+                runner.update_graph(without_busy(runner.graph, node), why=f"pad {node} freed")
+                self.log_event(f"pad {node} free: the mission may land there when it replans",
+                               time_s=runner.now(), level="good")
+            else:
+                self.log_event(f"pad {node} was not busy", time_s=runner.now())
+            return
+        if not was_busy:
+            self.log_event(f"pad {node} was not busy")
+            return
+        if self.plan is not None:
+            self.log_event(f"pad {node} free: planning the delivery shown again", level="good")
+            self._replan_shown()
+        else:
+            self.log_event(f"pad {node} free: the next plan may land there", level="good")
+
+    def _carry_marks(self, end_t: float) -> None:
+        """After a mission: pads marked busy in flight stay busy, on the app's network, for
+        what is left of their window (mission time ``end_t`` becomes the form's departure)."""
+        marks, self._flight_marks = self._flight_marks, {}
+        t0 = self._idle_now()
+        for node, t1 in sorted(marks.items()):
+            left = t1 - end_t
+            if left > 0 and node in self.graph:
+                self._set_graph(with_busy(self.graph, node, (t0, t0 + left)))
+                self.log_event(f"pad {node} stays busy for {left:.0f} s for the next plan",
+                               time_s=end_t)
+        self._sync_busy()
+
+    def _set_graph(self, graph: Any) -> None:
+        """Plan on ``graph`` from now on: the planners made for the old network are dropped."""
+        with self._planner_lock:
+            self.graph = graph
+            self._planners.clear()
+
+    def _replan_shown(self) -> None:
+        """Plan the request of the plan shown again, on the current network."""
+        if self.request is not None and self.planner_name:
+            self.form.show_error(f"planning with {self.planner_name}…")
+            self._plan_job(self.planner_name, self.request)
+
+    def _sync_busy(self) -> None:
+        """Show the dispatcher's busy pads that are busy now (mission time when flying)."""
+        view = self.query_one(MapView)
+        if not self._marked:
+            view.busy = ()
+            return
+        runner = self.runner
+        graph, t = (runner.graph, runner.now()) if runner is not None else (
+            self.graph, self._idle_now())
+        view.busy = busy_at(graph, self._marked, t)
 
     def run_vehicle_command(self, command: VehicleCommand) -> None:
         """Send a command to the selected vehicle (in a worker); refusals are logged."""

@@ -1,9 +1,11 @@
-"""The help screen: every key binding of the app and the map, and the command-bar words."""
+"""The help screen: every key binding of the app and the map, and the command-bar words
+(MAVProxy's vehicle words and the ground station's ``pad busy`` / ``pad free``)."""
 
 from __future__ import annotations
 
 from typing import ClassVar
 
+from rich.markup import escape
 from rich.table import Table
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
@@ -11,7 +13,15 @@ from textual.containers import VerticalScroll
 from textual.screen import ModalScreen
 from textual.widgets import Static
 
-from gcs.tui.commandbar import WORDS
+from gcs.tui.commandbar import DEFAULT_BUSY_S, WORDS
+
+# The ground station's own map words: NODE is a node id or a building name, as in the form.
+PAD_WORDS = (
+    ("pad busy NODE [SECONDS]",
+     f"the pad cannot be landed on for SECONDS from now (default {DEFAULT_BUSY_S:g}); a flying "
+     "mission replans at the next node if it would stop there, else the next plan avoids it"),
+    ("pad free NODE", "the pad's busy windows are cleared; plans may stop there again"),
+)
 
 
 def _rows(bindings: list[BindingType]) -> list[tuple[str, str]]:
@@ -34,7 +44,10 @@ def help_table(sections: list[tuple[str, list[BindingType]]]) -> Table:
         table.add_row("", "")
     table.add_row("[b u]Command bar[/]", "")
     for word in WORDS:
-        table.add_row(":", word)
+        if not word.startswith("pad "):
+            table.add_row(":", word)
+    for usage, what in PAD_WORDS:
+        table.add_row(":", f"{escape(usage)}\n  [dim]{escape(what)}[/]")
     return table
 
 

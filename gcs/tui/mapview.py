@@ -1,5 +1,5 @@
 """The map canvas: buildings shaded by height, hatched no-fly zones, dim skyway edges, the bright
-planned path with its stops, and the drone as an arrow showing its heading.
+planned path with its stops, pads marked busy, and the drone as an arrow showing its heading.
 
 Drawn in braille (2 x 4 dots per cell) over cell backgrounds. Static layers come from
 :mod:`gcs.tui.scene` and are cached per view; a frame only adds the path and the drone. Keys and
@@ -37,11 +37,12 @@ SHADES = ("#26303c", "#2e3a48", "#374555", "#415063", "#4c5d71", "#586a80", "#66
 BASE_BG = "#0d141c"
 NOFLY_BG = "#3b1016"
 # Foreground kinds: index into FG.
-FG_NONE, FG_EDGE, FG_PATH, FG_HATCH, FG_STOP, FG_SOURCE, FG_DEST, FG_DRONE, FG_PICK = range(9)
+(FG_NONE, FG_EDGE, FG_PATH, FG_HATCH, FG_STOP, FG_SOURCE, FG_DEST, FG_DRONE, FG_PICK,
+ FG_BUSY) = range(10)
 FG = ("#c0c8d0", "#2f4a5c", "#ffd23f", "#c8404c", "#ff9f1c", "#4cd964", "#ff4fd8", "#00e5ff",
-      "#ffffff")
+      "#ffffff", "#ff3b30")
 HATCH = ord("╱")
-STOP_GLYPH, SOURCE_GLYPH, DEST_GLYPH, PICK_GLYPH = "●", "◉", "◎", "◌"
+STOP_GLYPH, SOURCE_GLYPH, DEST_GLYPH, PICK_GLYPH, BUSY_GLYPH = "●", "◉", "◎", "◌", "⊘"
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,7 +65,8 @@ class _Styles:
         if style is None:
             fg, bg = divmod(key, 16)
             bgc = BASE_BG if bg == 0 else NOFLY_BG if bg == 15 else SHADES[bg - 1]
-            style = Style(color=FG[fg], bgcolor=bgc, bold=fg in (FG_PATH, FG_DRONE, FG_STOP))
+            style = Style(color=FG[fg], bgcolor=bgc,
+                          bold=fg in (FG_PATH, FG_DRONE, FG_STOP, FG_BUSY))
             self._cache[key] = style
         return style
 
@@ -117,6 +119,7 @@ class MapView(Widget, can_focus=True):
 
     path: reactive[tuple[str, ...]] = reactive((), layout=False)
     stops: reactive[tuple[str, ...]] = reactive(())
+    busy: reactive[tuple[str, ...]] = reactive(())  # pads busy now: no landing there
     source: reactive[str | None] = reactive(None)
     destination: reactive[str | None] = reactive(None)
     drone: reactive[Drone | None] = reactive(None)
@@ -207,6 +210,9 @@ class MapView(Widget, can_focus=True):
     def watch_stops(self) -> None:
         self._invalidate()
 
+    def watch_busy(self) -> None:
+        self._invalidate()
+
     def watch_source(self) -> None:
         self._invalidate()
 
@@ -236,6 +242,7 @@ class MapView(Widget, can_focus=True):
             self._path_bits = cached = (view, self.path, bits)
         overlays: dict[tuple[int, int], tuple[str, int]] = {}
         self._mark(overlays, self.stops, STOP_GLYPH, FG_STOP)
+        self._mark(overlays, self.busy, BUSY_GLYPH, FG_BUSY)  # over a stop: the conflict shows
         self._mark(overlays, [self.source] if self.source else [], SOURCE_GLYPH, FG_SOURCE)
         self._mark(overlays, [self.destination] if self.destination else [], DEST_GLYPH, FG_DEST)
         if self.drone is not None:
