@@ -81,11 +81,11 @@ def _request_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fly-clearance", type=float, default=2.0, metavar="M",
                    help="flight height above the roofs (default 2 m)")
     p.add_argument("--reserve-margin", type=float, default=0.1, metavar="X",
-                   help="plan to the drone's reserve plus X of SoC (default 0.1): the model "
-                        "prices each stop's landing and take-off (stop_soc) but not the "
-                        "source take-off and destination landing (one stop_soc more, 0.047 "
-                        "on cbd-demo), nor hops steeper than the vehicle's climb or descent "
-                        "rate allows at cruise (about 0.05 more on Sydney)")
+                   help="plan to the drone's reserve plus X of SoC, scaled by the "
+                        "payload's drain (default 0.1; 0.15 with 20 kg on cbd-demo): the model "
+                        "prices hops and stops but not the source take-off, the destination "
+                        "landing, braking, accelerating and turns (up to 0.074 SoC without a "
+                        "parcel on Sydney, 0.111 with 20 kg; bench/margin.py)")
     from gcs.cmd_map import add_network_options
 
     add_network_options(p)
@@ -124,7 +124,8 @@ def _plan(args: argparse.Namespace, graph: Any, profile: DroneProfile) -> tuple[
         msg = f"--fly-clearance must be >= 0, got {args.fly_clearance}"
         raise UsageError(msg)
     try:
-        planner = make_planner(name, graph, planning_profile(profile, args.reserve_margin))
+        planner = make_planner(name, graph, planning_profile(profile, args.reserve_margin,
+                                                             payload_kg=args.payload))
     except KeyError as exc:
         raise UsageError(f"--planner: {exc.args[0]}") from None
     return name, request, planner.plan(request)

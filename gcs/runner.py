@@ -25,15 +25,19 @@ instead of a brake and a re-acceleration at every node.
 Plan and flight agreement, and the reserve margin. The energy model (design.md sections 2 and
 3) prices a hop at L / speed and each intermediate stop's landing and take-off at the profile's
 ``stop_s`` / ``stop_soc``; the cbd-demo figures are what that costs on our simulators (brake,
-descend the 2 m clearance, climb it again, accelerate: 5.5 s and 0.047 SoC; bench/fly.py). Two
-phases are outside the model: the lift-off from the source and the landing at the destination.
-Together they are one more landing and take-off, so the flown SoC ends up to one ``stop_soc``
-below the plan at the destination. The runner therefore plans to ``reserve + reserve_margin``
-(``planning_profile``); the default 0.1 is that ``stop_soc`` (0.047, rounded up to 0.05) plus
-0.05 for hops the vehicle cannot fly at cruise: a copter's climb and descent rates are bounded
-(3 and 2 m/s on our simulators, WPNAV_SPEED_UP/DN on ArduCopter), so a roof-to-roof hop steeper
-than climb/speed takes longer than L / speed, which the model does not price (on Sydney, 0.045
-SoC per leg at the median, far more on the steepest). A deviation beyond ``soc_margin`` replans.
+descend the 2 m clearance, climb it again, accelerate: 5.5 s and 0.047 SoC; bench/fly.py). What
+the model leaves out is flight time, measured over 96 seeded Sydney deliveries by
+bench/margin.py: the lift-off from the source (about 1.5 s), the landing at the destination
+(about 4.2 s), braking into and accelerating out of every stop beyond ``stop_s`` (about 2 s a
+leg) and turns at nodes flown past (-0.9 to +2 s each). The segment into the destination ends
+5.4 to 8.6 s of flight short of the plan: 0.047 to 0.074 SoC without a parcel, up to 0.111 with
+20 kg, since seconds cost SoC at the payload's drain rate. The runner therefore plans to
+``reserve + reserve_margin`` scaled by that drain (``planning_profile``): the default 0.1 (0.15
+with 20 kg) kept every one of those deliveries above the reserve with no replan, where a flat
+0.1 left a 20 kg one 0.002 below it. A deviation beyond ``soc_margin`` replans. Hops steeper
+than the near-vertical threshold of the simulators (0.9; WPNAV_SPEED_UP/DN bound far gentler
+slopes on ArduCopter) are flown at the climb or descent rate, which no margin covers: the SoC
+checks in flight and the replans catch them.
 
 Charging watches the vehicle's *reported* SoC until the planned ``soc_depart``, not the clock.
 Vehicles that cannot charge (``vehicle.can_charge`` False: SITL, a real Tello) wait the planned
@@ -312,16 +316,22 @@ class _Timeline:
 Subscriber = Callable[[Event], None]
 
 
-def planning_profile(profile: DroneProfile, margin: float) -> DroneProfile:
+def planning_profile(profile: DroneProfile, margin: float, *,
+                     payload_kg: float = 0.0) -> DroneProfile:
     """``profile`` with the reserve raised by ``margin``: what the runner plans with.
 
-    The energy model prices a stop's landing and take-off at ``stop_soc`` and a hop at cruise;
-    a real (or simulated) vehicle also spends energy accelerating, climbing the clearance and
-    flaring to land. Planning to ``reserve + margin`` keeps the flown SoC above the reserve.
+    The energy model prices a hop at L / speed and a stop's landing and take-off at the fixed
+    ``stop_soc``; a vehicle also spends seconds it does not price (the source take-off, the
+    destination landing, accelerating and braking, turns). Seconds cost SoC at the drain rate,
+    which grows with the parcel, so the margin scales with the payload's drain: ``margin``
+    itself without a parcel, 1.5 times it with 20 kg on cbd-demo (module docstring).
     """
     if margin <= 0:
         return profile
-    return dataclasses.replace(profile, reserve=min(profile.reserve + margin, 0.95))
+    from planners.energy import drain_rate
+
+    scale = drain_rate(profile, payload_kg) / drain_rate(profile, 0.0)
+    return dataclasses.replace(profile, reserve=min(profile.reserve + margin * scale, 0.95))
 
 
 class _TurnBack(Exception):
@@ -963,11 +973,13 @@ class MissionRunner:
     def _replan_profile(self) -> DroneProfile:
         k = self.drain_factor()
         if k <= 1.02:
-            return planning_profile(self.profile, self.options.reserve_margin)
+            return planning_profile(self.profile, self.options.reserve_margin,
+                                    payload_kg=self._s.request.payload_kg)
         # Every SoC cost scales with the measured drain: hops, each stop's landing and take-off,
         # and the unpriced destination landing that the reserve margin covers.
         k *= 1.05
-        base = planning_profile(self.profile, self.options.reserve_margin * k)
+        base = planning_profile(self.profile, self.options.reserve_margin * k,
+                                payload_kg=self._s.request.payload_kg)
         return dataclasses.replace(base, drain_per_s=base.drain_per_s * k,
                                    stop_soc=base.stop_soc * k)
 

@@ -84,11 +84,13 @@ def _two_stop_request(graph: Any, profile: DroneProfile) -> tuple[Request, Plan]
     (``vertical_excess_s``; a gap the model does not price, see gcs/runner.py).
     """
     nodes = sorted(graph.nodes, key=lambda n: graph.nodes[n]["y"])
-    planner = make_planner(default_planner(), graph, planning_profile(profile, MARGIN))
+    planners = {kg: make_planner(default_planner(), graph,
+                                 planning_profile(profile, MARGIN, payload_kg=kg))
+                for kg in (0.0, 2.0, 4.0, 6.0)}
     best: tuple[float, Request, Plan] | None = None
     for src in nodes[:6]:
         for dst in nodes[-8:]:
-            for payload in (0.0, 2.0, 4.0, 6.0):
+            for payload, planner in planners.items():
                 req = Request(src, dst, payload_kg=payload)
                 plan = planner.plan(req)
                 if isinstance(plan, Plan) and len(plan.stops) >= 2:
