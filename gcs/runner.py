@@ -521,12 +521,30 @@ class MissionRunner:
                 late = self.now() - tl.arrive_t[s.idx]
                 if self._conflicts(s, shift=late):
                     s.replan_why = f"a pad ahead turned busy (at {nxt}, {late:+.0f} s late)"
-            if s.replan_why and nxt != plan.destination and s.idx not in tl.stop_at:
+            # Replan in the air at a node flown past, and at a stop whose pad is busy now: the
+            # vehicle must not land there (a stop with a free pad replans on the ground).
+            in_air = s.idx not in tl.stop_at or self._busy_now(nxt)
+            if s.replan_why and nxt != plan.destination and in_air:
                 why, s.replan_why = s.replan_why, None
-                if not await self._replan(nxt, tel.soc, why, airborne=True):
-                    await self._recover(nxt, why)
-                else:
+                if await self._replan(nxt, tel.soc, why, airborne=True):
                     await self._over(nxt)
+                    continue
+                alt = self._free_pad_near(nxt) if self._busy_now(nxt) else None
+                if alt is not None:
+                    # Too little charge to plan on from the air, and this pad is taken: land
+                    # on the best free pad in reach (the real reserve, not the planning one).
+                    self._emit(Deviation(
+                        t=self.now(), node=nxt, soc=self._tel().soc, planned_soc=tel.soc,
+                        reason=f"pad {nxt} is busy and no plan leaves from the air here: "
+                               f"diverting to {alt} to land"))
+                    await self._divert(nxt, alt)
+                    s.flown.append(alt)
+                    nxt = alt
+                elif self._busy_now(nxt):
+                    self._emit(Deviation(
+                        t=self.now(), node=nxt, soc=self._tel().soc, planned_soc=tel.soc,
+                        reason=f"pad {nxt} is busy and no free pad is in reach: landing on it"))
+                await self._recover(nxt, why)
                 continue
             if s.idx in tl.stop_at:
                 await self._stop(nxt, plan.stops[tl.stop_at[s.idx]])
@@ -687,6 +705,40 @@ class MissionRunner:
         tl = self._s.timeline
         later = [k for i, k in tl.stop_at.items() if i > self._s.idx]
         return min(later) if later else len(self._s.plan.stops)
+
+    def _free_pad_near(self, node: str) -> str | None:
+        """The free pad joined to ``node`` that is best to land on now: reachable above the
+        reserve at the drain measured so far, a charger first, then the nearest to the
+        destination; None when there is none."""
+        tel = self._tel()
+        prof = self._replan_profile()
+        dest = self.graph.nodes[self._s.request.destination]
+        best: tuple[bool, float, str] | None = None
+        for m, data in self.graph[node].items():
+            pad: Pad = self.graph.nodes[m].get("pad") or Pad()
+            if self._busy_now(m):
+                continue
+            need = flight_soc(prof, float(data["length"]), self._s.request.payload_kg)
+            if tel.soc - need - prof.stop_soc < self.profile.reserve:
+                continue
+            a = self.graph.nodes[m]
+            ahead = math.hypot(float(a["x"]) - float(dest["x"]), float(a["y"]) - float(dest["y"]))
+            key = (not pad.charger, ahead, str(m))
+            if best is None or key < best:
+                best = key
+        return None if best is None else best[2]
+
+    async def _divert(self, frm: str, to: str) -> None:
+        """Fly the edge ``frm -> to`` outside any plan (a divert), reporting it as a leg."""
+        tel = self._tel()
+        self._emit(LegStarted(t=self.now(), frm=frm, to=to, leg=len(self._s.flown) - 1,
+                              legs=len(self._s.flown), length_m=self._hop_length(frm, to),
+                              soc=tel.soc, planned_soc=tel.soc))
+        x, y, z = self._target(to)
+        await self._command(lambda: self.vehicle.goto(
+            x, y, z, speed_mps=self.profile.speed_mps,
+            tolerance_m=self.options.arrive_tolerance_m,
+        ))
 
     async def _over(self, node: str) -> None:
         """Get over ``node``'s fly point if the vehicle is not there (or on its roof).

@@ -415,3 +415,37 @@ def test_after_a_replan_in_the_air_the_new_plan_starts_over_the_node(
     leg = next(off for k, n, off in seen if k == "leg_started" and n == passed)
     assert leg <= RunnerOptions().arrive_tolerance_m + 0.5, seen
     assert res.outcome == "aborted" and res.min_soc >= profile.reserve
+
+
+def test_a_stop_that_turns_busy_on_the_way_in_is_not_landed_on(
+    sydney: tuple[Any, DroneProfile],
+) -> None:
+    """The pad of the next stop turns busy while the vehicle flies to it: the runner replans
+    over it, in the air; with too little charge for a plan from the air (a stop is reached
+    near the planning reserve) it diverts to the best free pad in reach, lands and charges
+    there, plans on and delivers. It never lands on the busy pad."""
+    graph, profile = sydney
+    req, plan = two_stop_request(graph, profile)
+    first = plan.stops[0].node
+    marked: list[float] = []
+
+    def hook(runner: MissionRunner, ev: Event) -> None:
+        if isinstance(ev, LegStarted) and ev.to == first and not marked:
+            marked.append(runner.now())
+            runner.mark_busy(first, (runner.now(), runner.now() + 3600.0))
+
+    res, events, _ = asyncio.run(fly(graph, profile, req, plan, hook=hook, speedup=25.0))
+    assert marked
+    landed = [e.node for e in events if isinstance(e, StopReached)]
+    assert first not in landed, landed
+    replans = [e for e in events if isinstance(e, Replanned)]
+    assert replans and all(e.t > marked[0] for e in replans)
+    tried = [e for e in events if isinstance(e, Deviation) and e.node == first]
+    assert tried, "the runner must try to plan on over the busy pad"
+    diverts = [e for e in tried if "is busy" in e.reason and "diverting" in e.reason]
+    if diverts:  # no plan from the air: it landed next door, on a free pad joined to it
+        alt = diverts[0].reason.split("diverting to ")[1].split()[0]
+        assert graph.has_edge(first, alt) and landed[0] == alt
+    assert res.delivered, res.reason
+    assert first not in [s.node for s in res.stops]
+    assert res.min_soc >= profile.reserve
