@@ -5,8 +5,12 @@ the runner's margin) and flown by the mission runner on the in-process simulator
 reads the vehicle's telemetry at every physics tick to split each stop into its phases: the
 landing (descent from the fly clearance) and the take-off (climb back to it).
 
-Run: ``.venv/bin/python bench/fly.py [--speedup K] [--margin X] [--pass-tolerance M]``
-(about 30 s). Prints one table row per leg and stop, then the worst gaps.
+Flights run on bench/margin.py's virtual-time event loop (deterministic, and as fast as the CPU
+allows; the sim ticks as at ``--speedup`` on an idle machine); ``--wall-clock`` flies on the
+ordinary loop instead. bench/margin.py sweeps the reserve margin over a seeded set of deliveries.
+
+Run: ``.venv/bin/python bench/fly.py [--speedup K] [--margin X] [--pass-tolerance M]
+[--wall-clock]`` (a few seconds). Prints one table row per leg and stop, then the worst gaps.
 """
 
 from __future__ import annotations
@@ -21,6 +25,9 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(1, str(Path(__file__).resolve().parent))
+
+from margin import LoopClock, run_virtual  # bench/margin.py
 
 from gcs.cmd_fly import default_planner, vehicle_options
 from gcs.runner import MissionResult, MissionRunner, RunnerOptions, planning_profile
@@ -58,15 +65,20 @@ async def _sample(vehicle: Any, phases: Phases) -> None:
         if tel is not None and tel.landed != last:
             last = tel.landed
             phases.rows.append((tel.time_s, str(tel.landed), tel.soc))
-        await asyncio.sleep(0.001)
+        await asyncio.sleep(0.005)  # half a sim tick (10 ms)
 
 
 async def fly_one(
     graph: Any, profile: DroneProfile, req: Request, plan: Plan, *, speedup: float,
-    options: RunnerOptions,
+    options: RunnerOptions, virtual: bool = True,
 ) -> tuple[MissionResult, Phases]:
-    """Fly ``plan`` on a fresh ``sim`` vehicle; the result and the phase samples."""
-    vehicle = open_vehicle("sim", vehicle_options(graph, profile, req.source, speedup=speedup))
+    """Fly ``plan`` on a fresh ``sim`` vehicle; the result and the phase samples.
+
+    ``virtual``: the sim's clock reads the loop's (run it under ``run_virtual``)."""
+    vehicle = open_vehicle("sim", vehicle_options(graph, profile, req.source, soc=req.soc,
+                                                  speedup=speedup))
+    if virtual:
+        vehicle.clock = LoopClock(speedup)  # type: ignore[attr-defined]
     await vehicle.connect()
     vehicle.payload_kg = req.payload_kg  # type: ignore[attr-defined]
     runner = MissionRunner(vehicle, graph, profile, plan, req, planner=default_planner(),
@@ -104,6 +116,8 @@ def main() -> None:
     ap.add_argument("--pass-tolerance", type=float, default=None,
                     help="metres (default: the runner's)")
     ap.add_argument("--deliveries", type=int, default=3)
+    ap.add_argument("--wall-clock", action="store_true",
+                    help="fly on the ordinary event loop (real time at --speedup)")
     args = ap.parse_args()
     city = load_map("sydney-cbd")
     profile = load_profile(city.drone or DEFAULT_PROFILE)
@@ -117,11 +131,14 @@ def main() -> None:
     print(f"drone {profile.name}: stop_soc {profile.stop_soc}, reserve {profile.reserve}, "
           f"margin {args.margin}, speedup {args.speedup}")
     print(f"{'delivery':<24} {'item':<34} {'planned':>8} {'flown':>8} {'flown-plan':>10}")
-    worst_stop, worst_leg, land, lift = 0.0, 0.0, [], []
+    worst_stop, worst_leg = 0.0, 0.0
+    land: list[float] = []
+    lift: list[float] = []
     w0 = time.monotonic()
     for req, plan in requests(graph, planner, args.deliveries):
-        res, phases = asyncio.run(fly_one(graph, profile, req, plan, speedup=args.speedup,
-                                          options=opts))
+        flight = fly_one(graph, profile, req, plan, speedup=args.speedup, options=opts,
+                         virtual=not args.wall_clock)
+        res, phases = asyncio.run(flight) if args.wall_clock else run_virtual(flight)
         name = f"{req.source}->{req.destination}"[:24]
         if not res.delivered or [s.node for s in res.stops] != [s.node for s in plan.stops]:
             print(f"{name:<24} NOT AS PLANNED: {res.outcome} {res.reason} "
