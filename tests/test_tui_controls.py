@@ -458,7 +458,7 @@ def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
 
     async def run() -> None:
         app = _app(sydney, vehicles=("sim",), source=src, destination=dst, planner="mixed",
-                   speedup=15.0)
+                   speedup=10.0)  # leg 1 takes 3 s of wall time: room to type
         async with app.run_test(size=SIZE) as pilot:
             slot = next(iter(app.slots.values()))
             await _until(pilot, lambda: slot.state == LinkState.CONNECTED)
@@ -469,12 +469,14 @@ def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
             first = plan.stops[0].node
             assert plan.path[1] != first  # a node to replan at before the stop
             app.action_fly()
-            await _until(pilot, lambda: any(line.startswith("leg 1/")
-                                            for line in app.event_log.lines_text))
+            # As soon as the mission runs (lifting off, or on leg 1 already): the replan is
+            # due at the first node flown past, a few simulated seconds later even on a
+            # loaded machine.
+            await _until(pilot, lambda: app.runner is not None)
             runner = app.runner
             assert runner is not None
-            await _command(pilot, f"pad busy {first}")
-            assert f"pad {first} busy for 600 s: replanning at the next node" \
+            await _command(pilot, f"pad busy {first} 3600")  # outlasts the flight
+            assert f"pad {first} busy for 3600 s: replanning at the next node" \
                 in app.event_log.lines_text
             assert app.query_one(MapView).busy == (first,)
             assert app.graph is graph  # the mission's network changed, not the app's
@@ -483,7 +485,7 @@ def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
             assert result is not None and result.delivered, result
             replans = [line for line in app.event_log.lines_text
                        if line.startswith(f"replanned at {plan.path[1]} (pad {first} busy")]
-            assert replans, app.event_log.lines_text
+            assert replans, "\n".join(app.event_log.lines_text)
             assert first not in [s.node for s in result.stops]
             table = app.query_one("#plan-rows", DataTable)
             rows = [table.get_row_at(i)[1] for i in range(table.row_count)]
@@ -493,7 +495,7 @@ def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
                     if line.startswith(f"pad {first} stays busy for ")]
             assert len(left) == 1
             t0, t1 = busy_windows(runner.graph, first)[-1]
-            assert t1 - t0 == pytest.approx(600.0)
+            assert t1 - t0 == pytest.approx(3600.0)
             start, end = busy_windows(app.graph, first)[-1]
             assert start == 0.0 and t1 - runner.now() <= end < t1 - t0 - 10.0
             assert busy_windows(graph, first) == ()

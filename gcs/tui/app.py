@@ -741,7 +741,10 @@ class SkywayApp(App[None]):
 
     def _sync_busy(self) -> None:
         """Show the dispatcher's busy pads that are busy now (mission time when flying)."""
-        view = self.query_one(MapView)
+        views = self.query(MapView)  # none while the app starts or shuts down
+        if not views:
+            return
+        view = views.first()
         if not self._marked:
             view.busy = ()
             return
