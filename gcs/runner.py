@@ -57,7 +57,10 @@ payload) replans at the next node with the same planner, a drain rate scaled by 
 excess, and ``soc`` = the measured SoC; the new plan may divert to another pad. A pad that turns
 busy before arrival (``mark_busy``) replans too. On link loss the runner waits
 ``link_timeout_s`` for the link to return, then leaves the vehicle to its own failsafe (RTL or
-LAND) and aborts. ``abort()`` lands at the nearest rooftop reachable with reserve. Every step is
+LAND) and aborts. ``abort()`` lands at the nearest rooftop reachable with reserve. A vehicle
+that comes down on its own mid-leg is seen at once: on a pad of either end of the segment (the
+straight line of a steep descent can meet the roof it leaves) the runner plans on from there
+without that segment; anywhere else it stays down and reports where. Every step is
 an ``Event`` delivered to subscribers (callbacks or asyncio queues) and to the flight log.
 
 Mission time ``t`` is in seconds after the plan's epoch, on the vehicle clock: lift-off from the
@@ -388,6 +391,7 @@ class MissionRunner:
         self._clock0: float | None = None
         self._graph_changed = False
         self._charging_lost = False  # the vehicle proved it can neither charge nor reset
+        self._leg_airborne = False  # whether the leg being flown began in the air
         missing = [n for n in plan.path if n not in graph]
         if missing:
             msg = f"plan names node {missing[0]!r}, which is not on the map"
@@ -477,7 +481,8 @@ class MissionRunner:
             return self._finish_aborted(str(exc), "link", None)
         except _StayLanded as exc:
             await self._safe_disarm()
-            return self._finish_aborted(exc.reason, "battery", exc.node)
+            return self._finish_aborted(exc.reason, "battery" if exc.node else "vehicle",
+                                        exc.node or None)
         except LinkError as exc:
             return self._finish_aborted(f"vehicle error: {exc}", "vehicle", None)
 
@@ -498,7 +503,11 @@ class MissionRunner:
                 planned_soc=tl.depart_soc[s.idx],
             ))
             soc_before, t_before = tel.soc, self.now()
-            reached = await self._fly_leg(here, nxt)
+            try:
+                reached = await self._fly_leg(here, nxt)
+            except _TouchedDown as td:
+                await self._touched_down(td)
+                continue
             tel = self._tel()
             # Measured drop against the model's for the hop flown: the ratio carries a headwind
             # and the take-off, landing and acceleration overheads into the replanner's drain.
@@ -580,6 +589,8 @@ class MissionRunner:
         from_rest = s0.idx == 0 or s0.idx in s0.timeline.stop_at
         leg0 = (self._tel().soc - (0.5 * self.profile.stop_soc if from_rest else 0.0),
                 self.now())
+        # in the air when the leg begins: a touchdown from here on is not the plan's
+        self._leg_airborne = self._tel().landed != LandedState.ON_GROUND
         s = self._s
         passing = (s.idx + 1 < len(s.plan.path) - 1 and (s.idx + 1) not in s.timeline.stop_at)
         pass_tol = (self.pass_tolerance(a, b, s.plan.path[s.idx + 2]) if passing
@@ -643,6 +654,7 @@ class MissionRunner:
         bx, by, bz = self._target(b)
         ax, ay, az = self._target(a)
         total = math.dist((ax, ay, az), (bx, by, bz)) or 1.0
+        airborne = self._leg_airborne
         while True:
             done, _ = await asyncio.wait({task}, timeout=self.options.tick_s)
             if done:
@@ -653,6 +665,11 @@ class MissionRunner:
             tel = self.vehicle.telemetry
             if tel is None or self._link_down(tel):
                 raise LinkLost(self.vehicle.url, "goto", "no heartbeat")
+            if tel.landed != LandedState.ON_GROUND:
+                airborne = True
+            elif airborne:
+                # Down on its own mid-leg: a roof in the way, or the vehicle's own failsafe.
+                raise _TouchedDown(a, b)
             self._note(tel)
             left = math.dist((tel.x, tel.y, tel.z), (bx, by, bz))
             frac = min(max(1.0 - left / total, 0.0), 1.0)
@@ -705,6 +722,29 @@ class MissionRunner:
         tl = self._s.timeline
         later = [k for i, k in tl.stop_at.items() if i > self._s.idx]
         return min(later) if later else len(self._s.plan.stops)
+
+    async def _touched_down(self, td: _TouchedDown) -> None:
+        """The vehicle came down on its own flying ``td.frm -> td.to``. On a pad of either
+        end (a roof it clipped, say: the straight line of a steep descent meets the roof it
+        leaves): plan on from there without that segment. Anywhere else: stay down."""
+        tel = self._tel()
+        self._note(tel)
+        node = min((td.frm, td.to), key=lambda n: self._offset(n, tel))
+        if self._offset(node, tel) > 2.0:
+            msg = (f"the vehicle came down at local ({tel.x:.0f}, {tel.y:.0f}, {tel.z:.0f}) "
+                   f"flying {td.frm} -> {td.to}, away from any pad (its own failsafe?)")
+            raise _StayLanded("", msg)
+        why = (f"touched down on {node} flying {td.frm} -> {td.to}: planning on without "
+               "that segment")
+        self._emit(Deviation(t=self.now(), node=node, soc=tel.soc, planned_soc=tel.soc,
+                             reason=why))
+        graph = self.graph.copy()  # a new object: planners cache per graph
+        graph.remove_edge(td.frm, td.to)
+        self.update_graph(graph, why=why)
+        self._s.replan_why = None  # the recovery below replans on the ground anyway
+        if node != self._s.flown[-1]:
+            self._s.flown.append(node)
+        await self._recover(node, why)
 
     def _free_pad_near(self, node: str) -> str | None:
         """The free pad joined to ``node`` that is best to land on now: reachable above the
@@ -1347,6 +1387,15 @@ class MissionRunner:
             soc=tel.soc if tel else math.nan, min_soc=s.min_soc, node=node,
             flown_s=self.now() - self._depart0 if self._clock0 is not None else 0.0,
         )
+
+
+class _TouchedDown(Exception):
+    """Internal: the vehicle came down on its own flying ``frm -> to``."""
+
+    def __init__(self, frm: str, to: str) -> None:
+        super().__init__(f"touched down flying {frm} -> {to}")
+        self.frm = frm
+        self.to = to
 
 
 class _StayLanded(Exception):

@@ -449,3 +449,26 @@ def test_a_stop_that_turns_busy_on_the_way_in_is_not_landed_on(
     assert res.delivered, res.reason
     assert first not in [s.node for s in res.stops]
     assert res.min_soc >= profile.reserve
+
+
+def test_a_touchdown_on_the_way_replans_without_that_segment() -> None:
+    """The straight line of a steep descent meets the roof it leaves (the vehicle touches
+    down on it): the runner sees the touchdown at once, plans on from that pad without the
+    segment, and delivers another way, instead of waiting on a move that cannot end."""
+    from tests.helpers_graphs import network
+
+    profile = load_profile("cbd-demo")
+    # A -> B drops 90 m over 10 m: from 2 m over A's roof the line is inside it within 0.3 m;
+    # A -> D -> B is the way round (a gentler descent, then a climb)
+    g = network({"A": (0, 0, 100), "B": (10, 0, 10), "D": (60, 120, 5)},
+                [("A", "B"), ("A", "D"), ("D", "B")])
+    req = Request("A", "B")
+    plan = make_planner(default_planner(), g, planning_profile(profile, MARGIN)).plan(req)
+    assert isinstance(plan, Plan) and plan.path == ("A", "B")
+    res, events, tel = asyncio.run(fly(g, profile, req, plan, speedup=25.0))
+    down = [e for e in events if isinstance(e, Deviation) and "touched down on A" in e.reason]
+    assert len(down) == 1, [getattr(e, "reason", e.kind) for e in events]
+    assert res.delivered, res.reason
+    assert res.path == ("A", "D", "B") and res.replans == 1
+    assert res.flown_s < 120.0  # no long wait on the stuck move (the sim gives up after 300 s)
+    assert near(g, "B", tel) < 2.0 and res.min_soc >= profile.reserve
