@@ -50,26 +50,23 @@ def sydney() -> tuple[Any, DroneProfile]:
     return graph, profile
 
 
-def test_two_stop_delivery_over_mavlink_udp(sydney: tuple[Any, DroneProfile],
-                                            tmp_path: Path) -> None:
-    graph, profile = sydney
-    req, plan = two_stop_request(graph, profile)
-    log = FlightLog(tmp_path / "m.jsonl")
+def _fly_mavlink(
+    graph: Any, profile: DroneProfile, req: Request, plan: Plan, log: FlightLog,
+    **params: float,
+) -> tuple[Any, list[Any], Any, MavSim]:
+    """Fly ``plan`` on a fresh simulator over UDP with the given simulator PARAMs; returns
+    the result, the events, the last telemetry and the (stopped) simulator."""
     opts = vehicle_options(graph, profile, req.source, speedup=SPEEDUP, tlog=log.tlog_path)
     sim = MavSim("udpin:127.0.0.1:0", profile=profile, pads=opts.pads, origin=opts.origin,
                  start=opts.start, speedup=SPEEDUP, ready_after_s=1.0)
-    sim.params["SIM_PAYLOAD_KG"] = req.payload_kg
-    sim.params["SIM_PAD_CHARGE"] = 0.0  # a SITL-like battery: the runner must reset it
+    sim.params.update(SIM_PAYLOAD_KG=req.payload_kg, **params)
     sim.start()
     try:
-        url = sim.url
-        assert url.startswith("mavlink:udpout:127.0.0.1:")
-
         async def go() -> Any:
-            vehicle = open_vehicle(url, opts)
+            vehicle = open_vehicle(sim.url, opts)
             await vehicle.connect(timeout_s=20)
             try:
-                assert not vehicle.can_charge
+                assert not vehicle.can_charge  # ArduPilot-like: the battery only drains
                 runner = MissionRunner(vehicle, graph, profile, plan, req,
                                        planner=default_planner())
                 events: list[Any] = []
@@ -81,9 +78,19 @@ def test_two_stop_delivery_over_mavlink_udp(sydney: tuple[Any, DroneProfile],
                 await vehicle.close()
 
         res, events, tel = asyncio.run(go())
+        return res, events, tel, sim
     finally:
         sim.stop()
         log.close()
+
+
+def test_two_stop_delivery_over_mavlink_udp(sydney: tuple[Any, DroneProfile],
+                                            tmp_path: Path) -> None:
+    graph, profile = sydney
+    req, plan = two_stop_request(graph, profile)
+    log = FlightLog(tmp_path / "m.jsonl")
+    # a SITL-like battery: the pads do not charge, the runner must reset it
+    res, events, tel, sim = _fly_mavlink(graph, profile, req, plan, log, SIM_PAD_CHARGE=0.0)
     assert res.delivered, res.reason
     assert res.replans == 0
     assert [s.node for s in res.stops] == [s.node for s in plan.stops]
@@ -121,37 +128,6 @@ def test_two_stop_delivery_over_mavlink_udp(sydney: tuple[Any, DroneProfile],
     assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "COMMAND_ACK"} <= types
 
 
-def _fly_mavlink(
-    graph: Any, profile: DroneProfile, req: Request, plan: Plan, log: FlightLog,
-    **params: float,
-) -> tuple[Any, list[Any], Any]:
-    """Fly ``plan`` on a fresh simulator over UDP with the given simulator PARAMs."""
-    opts = vehicle_options(graph, profile, req.source, speedup=SPEEDUP, tlog=log.tlog_path)
-    sim = MavSim("udpin:127.0.0.1:0", profile=profile, pads=opts.pads, origin=opts.origin,
-                 start=opts.start, speedup=SPEEDUP, ready_after_s=1.0)
-    sim.params.update(SIM_PAYLOAD_KG=req.payload_kg, **params)
-    sim.start()
-    try:
-        async def go() -> Any:
-            vehicle = open_vehicle(sim.url, opts)
-            await vehicle.connect(timeout_s=20)
-            try:
-                runner = MissionRunner(vehicle, graph, profile, plan, req,
-                                       planner=default_planner())
-                events: list[Any] = []
-                runner.subscribe(events.append)
-                runner.subscribe(log_writer(log))
-                res = await asyncio.wait_for(runner.run(), timeout=90)
-                return res, events, vehicle.telemetry
-            finally:
-                await vehicle.close()
-
-        return asyncio.run(go())
-    finally:
-        sim.stop()
-        log.close()
-
-
 def test_a_vehicle_refusing_battery_reset_stays_landed_at_its_first_stop(
     sydney: tuple[Any, DroneProfile], tmp_path: Path,
 ) -> None:
@@ -162,8 +138,8 @@ def test_a_vehicle_refusing_battery_reset_stays_landed_at_its_first_stop(
     req, plan = two_stop_request(graph, profile)
     first = plan.stops[0]
     log = FlightLog(tmp_path / "r.jsonl")
-    res, _events, tel = _fly_mavlink(graph, profile, req, plan, log, SIM_PAD_CHARGE=0.0,
-                                     SIM_BATT_RESET=0.0)
+    res, _events, tel, _sim = _fly_mavlink(graph, profile, req, plan, log,
+                                           SIM_PAD_CHARGE=0.0, SIM_BATT_RESET=0.0)
     assert not res.delivered and res.outcome == "aborted" and res.node == first.node
     assert "swap the battery" in res.reason, res.reason
     assert res.stops[0].depart_s - res.stops[0].arrive_s >= first.charge_s - 2.0
@@ -192,8 +168,8 @@ def test_a_headwind_over_mavlink_replans_and_diverts_never_below_reserve(
     graph, profile = sydney
     req, plan = two_stop_request(graph, profile)
     log = FlightLog(tmp_path / "h.jsonl")
-    res, events, tel = _fly_mavlink(graph, profile, req, plan, log, SIM_DRAIN_FACTOR=1.4,
-                                    SIM_PAD_CHARGE=0.0)
+    res, events, tel, _sim = _fly_mavlink(graph, profile, req, plan, log,
+                                          SIM_DRAIN_FACTOR=1.4, SIM_PAD_CHARGE=0.0)
     replans = [e for e in events if isinstance(e, Replanned)]
     assert replans, "a 40 % headwind must trigger a replan"
     assert any(e.divert for e in replans)
