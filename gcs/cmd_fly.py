@@ -34,7 +34,9 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p = sub.add_parser("fly", parents=[common], help="plan a delivery and fly it, with a log")
     _request_args(p)
     p.add_argument("--vehicle", default="sim", metavar="URL",
-                   help="sim (default), mavlink:<connection string> or tello:<ip>")
+                   help="sim (default; sim:resets and sim:drains have the battery of "
+                        "ArduPilot SITL and of a real Tello), mavlink:<connection string> or "
+                        "tello:<ip>")
     p.add_argument("--speedup", type=positive_number, default=1.0, metavar="K",
                    help="simulators: run K times faster than real time")
     p.add_argument("--roof-landing", choices=("land", "hover"), default="land",
@@ -47,11 +49,6 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
                    help="seconds to wait for the vehicle to connect and be ready")
     p.add_argument("--headwind", type=positive_number, default=1.0, metavar="K",
                    help="sim vehicle only: drain K times the energy model (a headwind)")
-    p.add_argument("--sim-battery", choices=("charges", "resets", "drains"), default="charges",
-                   help="sim vehicle only: charger pads recharge (default); the battery only "
-                        "drains but its estimate can be reset (as ArduPilot SITL); or it only "
-                        "drains and refuses resets (as a real Tello). For the MAVLink "
-                        "simulator: 'skyway sim mavlink --battery'")
     p.set_defaults(func=_cmd_fly)
 
     logs = sub.add_parser("logs", help="list flight logs, or show one")
@@ -168,14 +165,9 @@ def vehicle_options(
 def _cmd_fly(args: argparse.Namespace) -> int:
     import asyncio
 
-    from gcs.cli import UsageError
     from gcs.flightlog import FlightLog
     from planners.plan import Plan
 
-    if args.sim_battery != "charges" and args.vehicle != "sim":
-        msg = (f"--sim-battery applies to --vehicle sim only, not {args.vehicle!r} (the MAVLink "
-               "simulator takes 'skyway sim mavlink --battery')")
-        raise UsageError(msg)
     _city, graph, profile = _network(args)
     name, request, result = _plan(args, graph, profile)
     if not isinstance(result, Plan):
@@ -186,7 +178,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     log_path = flights_dir() / f"{new_flight_id(request.source, request.destination)}.jsonl"
     tlog = log_path.with_suffix(".tlog") if args.vehicle.startswith("mavlink:") else None
     opts = vehicle_options(graph, profile, request.source, soc=request.soc,
-                           speedup=args.speedup, tlog=tlog, battery=args.sim_battery)
+                           speedup=args.speedup, tlog=tlog)
     vehicle = open_vehicle(args.vehicle, opts)  # a bad URL fails here, before any log exists
     log = FlightLog(log_path)
     try:

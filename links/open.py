@@ -1,4 +1,9 @@
-"""Open a vehicle from its URL: ``sim``, ``mavlink:<connection string>`` or ``tello:<ip>``."""
+"""Open a vehicle from its URL: ``sim[:BATTERY]``, ``mavlink:<connection string>`` or
+``tello:<ip>``.
+
+``sim:resets`` and ``sim:drains`` are the in-process simulator with the battery of ArduPilot
+SITL (it only drains, but its estimate can be reset) and of a real Tello (it only drains and
+refuses resets); plain ``sim`` charges on charger pads."""
 
 from __future__ import annotations
 
@@ -47,10 +52,12 @@ def open_vehicle(url: str, options: VehicleOptions | None = None) -> Vehicle:
     """A not-yet-connected vehicle for ``url``; call ``await vehicle.connect()`` next."""
     opts = options or VehicleOptions()
     scheme, _, rest = url.partition(":")
-    if scheme == "sim" and not rest:
+    if scheme == "sim" and (not rest or rest in BATTERY_MODES):
+        from dataclasses import replace
+
         from links.sim import SimVehicle
 
-        return SimVehicle(opts)
+        return SimVehicle(replace(opts, battery=rest) if rest else opts)
     if scheme == "mavlink" and rest:
         from links.mavlink import MavlinkVehicle
 
@@ -60,7 +67,7 @@ def open_vehicle(url: str, options: VehicleOptions | None = None) -> Vehicle:
 
         return TelloVehicle(rest or "192.168.10.1", opts)
     msg = (
-        f"vehicle URL {url!r} is not one of 'sim', 'mavlink:<connection string>' "
-        "or 'tello:<ip>'"
+        f"vehicle URL {url!r} is not one of 'sim', 'sim:{'|'.join(BATTERY_MODES)}', "
+        "'mavlink:<connection string>' or 'tello:<ip>'"
     )
     raise BadVehicleUrl(msg)

@@ -38,7 +38,7 @@ class SimVehicle(Vehicle):
     """An in-process vehicle flying ``Copter`` kinematics with the planners' energy model."""
 
     def __init__(self, opts: VehicleOptions) -> None:
-        self.url = "sim"
+        self.url = "sim" if opts.battery == "charges" else f"sim:{opts.battery}"
         self.opts = opts
         self.profile = opts.profile or PROFILES[DEFAULT_PROFILE]
         self.copter = Copter(self.profile, pads=opts.pads, start=opts.start, soc=opts.soc)

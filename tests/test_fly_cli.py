@@ -99,9 +99,9 @@ def test_fly_exit_codes(delivery: Any, tmp_path: Path, monkeypatch: pytest.Monke
                  str(req.payload_kg), "--no-charging"]) == 3
     assert "infeasible" in capsys.readouterr().err
     assert main(["fly", "--from", req.source, "--to", req.destination,
-                 "--vehicle", "tello:127.0.0.9", "--sim-battery", "drains"]) == 2
+                 "--vehicle", "sim:solar"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--sim-battery" in err[0]
+    assert len(err) == 1 and "'sim:solar'" in err[0] and "sim:charges|resets|drains" in err[0]
     assert not (tmp_path / "flights").exists()
 
 
@@ -109,12 +109,12 @@ def test_fly_a_vehicle_that_cannot_charge_exits_4_on_the_pad_with_its_log(
     delivery: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    """``--sim-battery drains`` plays a Tello: the first stop cannot charge, the runner stays
-    there, and the exit, the message and the log say so."""
+    """``--vehicle sim:drains`` plays a Tello's battery: the first stop cannot charge, the
+    runner stays there, and the exit, the message and the log say so."""
     _graph, _profile, req, plan = delivery
     monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))
     code = main(["fly", "--from", req.source, "--to", req.destination, "--payload",
-                 str(req.payload_kg), "--speedup", "75", "--sim-battery", "drains", "--json"])
+                 str(req.payload_kg), "--speedup", "75", "--vehicle", "sim:drains", "--json"])
     cap = capsys.readouterr()
     assert code == 4
     out = json.loads(cap.out)

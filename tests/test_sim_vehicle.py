@@ -7,7 +7,15 @@ import math
 
 import pytest
 
-from links import CommandDenied, LandedState, LinkError, Origin, PadSpec, VehicleOptions
+from links import (
+    BadVehicleUrl,
+    CommandDenied,
+    LandedState,
+    LinkError,
+    Origin,
+    PadSpec,
+    VehicleOptions,
+)
 from links.kinematics import Copter, Kinematics, LocalFrame
 from links.open import open_vehicle
 from links.sim import SimVehicle
@@ -244,3 +252,41 @@ def test_fence_refuses_target_and_brakes_at_border() -> None:
     c.advance(60.0)
     assert c.mode == "BRAKE"
     assert 80.0 < c.state.x < 100.0 and c.state.speed_mps < 0.1
+
+
+@pytest.mark.parametrize(("url", "charges", "resets"), [
+    ("sim", True, True), ("sim:charges", True, True), ("sim:resets", False, True),
+    ("sim:drains", False, False),
+])
+def test_sim_battery_kinds(url: str, charges: bool, resets: bool) -> None:
+    """``sim:resets`` has ArduPilot SITL's battery (drains on a charger pad, accepts a reset),
+    ``sim:drains`` a real Tello's (drains, refuses a reset)."""
+    opts = VehicleOptions(profile=PROFILE, pads=(PAD,), start=(PAD.x, PAD.y, PAD.z),
+                          soc=0.5, speedup=200.0)
+    v = open_vehicle(url, opts)
+    assert isinstance(v, SimVehicle) and v.url == (url if url != "sim:charges" else "sim")
+    assert v.can_charge is charges
+
+    async def go() -> tuple[bool, float, float]:
+        await v.connect()
+        try:
+            t0 = v.telemetry
+            assert t0 is not None
+            await asyncio.sleep(0.2)  # 40 simulated seconds on the charger pad, disarmed
+            t1 = v.telemetry
+            assert t1 is not None
+            return await v.set_battery(0.9), t0.soc, t1.soc
+        finally:
+            await v.close()
+
+    accepted, before, after = asyncio.run(go())
+    assert accepted is resets
+    assert (after > before) is charges
+    assert v.copter.state.soc == pytest.approx(0.9 if resets else after, abs=0.02)
+
+
+def test_an_unknown_sim_battery_is_refused() -> None:
+    with pytest.raises(BadVehicleUrl, match="battery"):
+        VehicleOptions(battery="solar")
+    with pytest.raises(BadVehicleUrl, match="sim:solar"):
+        open_vehicle("sim:solar")

@@ -140,7 +140,7 @@ class SkywayApp(App[None]):
         ("fly", "Fly mission", "Fly the current plan on the selected vehicle"),
         ("abort", "Abort mission", "Land at the nearest pad reachable with reserve"),
         ("land_now", "Land now", "Stop the mission and land where the vehicle is"),
-        ("vehicles", "Vehicles", "Connect to sim, mavlink:<conn> or tello:<ip>"),
+        ("vehicles", "Vehicles", "Connect to sim[:resets|drains], mavlink:<conn> or tello:<ip>"),
         ("focus_map", "Focus map", "Zoom and pan the map with the keys"),
         ("command_bar", "Command bar",
          "Type MAVProxy words (mode, arm throttle, takeoff, land) or pad busy/free NODE"),
