@@ -51,8 +51,8 @@ def sydney() -> tuple[Any, DroneProfile]:
 
 
 def _fly_mavlink(
-    graph: Any, profile: DroneProfile, req: Request, plan: Plan, log: FlightLog,
-    **params: float,
+    graph: Any, profile: DroneProfile, req: Request, plan: Plan, log: FlightLog, *,
+    options: RunnerOptions | None = None, **params: float,
 ) -> tuple[Any, list[Any], Any, MavSim]:
     """Fly ``plan`` on a fresh simulator over UDP with the given simulator PARAMs; returns
     the result, the events, the last telemetry and the (stopped) simulator."""
@@ -68,7 +68,7 @@ def _fly_mavlink(
             try:
                 assert not vehicle.can_charge  # ArduPilot-like: the battery only drains
                 runner = MissionRunner(vehicle, graph, profile, plan, req,
-                                       planner=default_planner())
+                                       planner=default_planner(), options=options)
                 events: list[Any] = []
                 runner.subscribe(events.append)
                 runner.subscribe(log_writer(log))
@@ -248,3 +248,31 @@ def test_a_short_outage_is_ridden_out(sydney: tuple[Any, DroneProfile]) -> None:
     restored = next(e for e in events if isinstance(e, LinkRestored))
     assert 0.0 < restored.outage_s < outage["t1"] - outage["t0"] + 1.0
     assert res.delivered, res.reason
+
+
+def test_hover_policy_over_mavlink_holds_each_stop_at_roof_height(
+    sydney: tuple[Any, DroneProfile], tmp_path: Path,
+) -> None:
+    """SITL has no buildings: under ``roof_landing="hover"`` each stop is a descent to the
+    roof's height above home, held within 2 m of the pad while the battery estimate follows
+    the charging curve (BATTERY_RESET), and the vehicle lands after the delivery."""
+    graph, profile = sydney
+    req, plan = two_stop_request(graph, profile)
+    log = FlightLog(tmp_path / "v.jsonl")
+    opts = RunnerOptions(roof_landing="hover")
+    res, events, tel, _sim = _fly_mavlink(graph, profile, req, plan, log, options=opts,
+                                          SIM_PAD_CHARGE=0.0)
+    assert res.delivered, res.reason
+    assert [s.node for s in res.stops] == [s.node for s in plan.stops]
+    held = [e for e in events if isinstance(e, StopReached)]
+    assert [e.node for e in held] == [s.node for s in plan.stops]
+    for ev in held:
+        roof = graph.nodes[ev.node]["z"]
+        assert ev.offset_m < 2.0
+        assert -0.5 <= ev.z - roof <= opts.arrive_tolerance_m + 0.5, (ev.node, ev.z, roof)
+    for flown, planned in zip(res.stops, plan.stops, strict=True):
+        assert abs(flown.soc_depart - planned.soc_depart) <= MAV_SOC_TOL, (flown, planned)
+    assert res.min_soc >= profile.reserve
+    a = graph.nodes[req.destination]
+    assert math.hypot(tel.x - a["x"], tel.y - a["y"]) < 2.0
+    assert tel.landed is LandedState.ON_GROUND
