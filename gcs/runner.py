@@ -739,7 +739,8 @@ class MissionRunner:
         self._emit(Deviation(t=self.now(), node=node, soc=tel.soc, planned_soc=tel.soc,
                              reason=why))
         graph = self.graph.copy()  # a new object: planners cache per graph
-        graph.remove_edge(td.frm, td.to)
+        if graph.has_edge(td.frm, td.to):  # each touchdown takes one segment: no loop
+            graph.remove_edge(td.frm, td.to)
         self.update_graph(graph, why=why)
         self._s.replan_why = None  # the recovery below replans on the ground anyway
         if node != self._s.flown[-1]:
