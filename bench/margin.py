@@ -704,7 +704,7 @@ def main() -> None:
           f"{'on' if args.failsafe else 'off'}"
           + ("; first plans with flat margins" if args.flat else
              "; margins scaled by the payload's drain"))
-    run = functools_partial(profile, graph, args)
+    run = flight_runner(profile, graph, args)
 
     if args.repeat:
         worst = 0.0
@@ -780,7 +780,7 @@ def main() -> None:
         }, indent=1, default=str))
 
 
-def functools_partial(
+def flight_runner(
     profile: DroneProfile, graph: Any, args: argparse.Namespace,
 ) -> Callable[[Request, float, str, bool], Flight]:
     """``run(req, margin, policy, virtual)`` with this invocation's options."""

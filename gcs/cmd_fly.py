@@ -139,7 +139,7 @@ def _infeasible(args: argparse.Namespace, result: Any) -> int:
 
 def vehicle_options(
     graph: Any, profile: DroneProfile, source: str, *, soc: float = 1.0, speedup: float = 1.0,
-    tlog: Path | None = None, heartbeat_timeout_s: float = 3.0, battery: str = "charges",
+    tlog: Path | None = None, heartbeat_timeout_s: float = 3.0,
 ) -> Any:
     """``VehicleOptions`` for ``graph``: every rooftop a pad, origin, start on the source roof."""
     from links import Origin, PadSpec, VehicleOptions
@@ -155,7 +155,7 @@ def vehicle_options(
     return VehicleOptions(
         origin=Origin(float(lat), float(lon), 0.0), profile=profile, pads=tuple(pads),
         start=(float(s["x"]), float(s["y"]), float(s["z"])), soc=soc, speedup=speedup,
-        tlog=tlog, heartbeat_timeout_s=heartbeat_timeout_s, battery=battery,
+        tlog=tlog, heartbeat_timeout_s=heartbeat_timeout_s,
     )
 
 

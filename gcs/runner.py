@@ -82,7 +82,7 @@ from typing import Any, ClassVar
 
 from links.vehicle import LandedState, LinkError, LinkLost, Telemetry, Vehicle
 from maps.model import Pad
-from planners.energy import DroneProfile, flight_soc, flight_time
+from planners.energy import DroneProfile, drain_rate, flight_soc, flight_time
 from planners.plan import Infeasible, Plan, Request
 
 
@@ -331,8 +331,6 @@ def planning_profile(profile: DroneProfile, margin: float, *,
     """
     if margin <= 0:
         return profile
-    from planners.energy import drain_rate
-
     scale = drain_rate(profile, payload_kg) / drain_rate(profile, 0.0)
     return dataclasses.replace(profile, reserve=min(profile.reserve + margin * scale, 0.95))
 
@@ -391,7 +389,6 @@ class MissionRunner:
         self._clock0: float | None = None
         self._graph_changed = False
         self._charging_lost = False  # the vehicle proved it can neither charge nor reset
-        self._leg_airborne = False  # whether the leg being flown began in the air
         missing = [n for n in plan.path if n not in graph]
         if missing:
             msg = f"plan names node {missing[0]!r}, which is not on the map"
@@ -567,11 +564,7 @@ class MissionRunner:
     async def _takeoff(self, node: str) -> None:
         tel = self._tel()
         if tel.armed and tel.landed != LandedState.ON_GROUND:  # hovering at the roof (hover)
-            x, y, z = self._target(node)
-            await self._command(lambda: self.vehicle.goto(
-                x, y, z, speed_mps=self.profile.speed_mps,
-                tolerance_m=self.options.arrive_tolerance_m,
-            ))
+            await self._fly_to(node)
             return
         if not tel.armed:
             await self._command(self.vehicle.arm)
@@ -590,7 +583,7 @@ class MissionRunner:
         leg0 = (self._tel().soc - (0.5 * self.profile.stop_soc if from_rest else 0.0),
                 self.now())
         # in the air when the leg begins: a touchdown from here on is not the plan's
-        self._leg_airborne = self._tel().landed != LandedState.ON_GROUND
+        airborne = self._tel().landed != LandedState.ON_GROUND
         s = self._s
         passing = (s.idx + 1 < len(s.plan.path) - 1 and (s.idx + 1) not in s.timeline.stop_at)
         pass_tol = (self.pass_tolerance(a, b, s.plan.path[s.idx + 2]) if passing
@@ -603,7 +596,7 @@ class MissionRunner:
             ))
             try:
                 await self._watch(task, a if dest == b else b, dest, leg0,
-                                  may_turn_back=dest == b)
+                                  may_turn_back=dest == b, airborne=airborne)
                 return dest
             except LinkLost:
                 await self._await_link()
@@ -647,14 +640,14 @@ class MissionRunner:
 
     async def _watch(
         self, task: asyncio.Future[None], a: str, b: str, leg0: tuple[float, float], *,
-        may_turn_back: bool,
+        may_turn_back: bool, airborne: bool,
     ) -> None:
-        """Wait for ``task`` while reporting progress and checking link, abort and SoC."""
+        """Wait for ``task`` while reporting progress and checking link, abort and SoC;
+        ``airborne``: the leg began in the air, so a touchdown is not the plan's."""
         s = self._s
         bx, by, bz = self._target(b)
         ax, ay, az = self._target(a)
         total = math.dist((ax, ay, az), (bx, by, bz)) or 1.0
-        airborne = self._leg_airborne
         while True:
             done, _ = await asyncio.wait({task}, timeout=self.options.tick_s)
             if done:
@@ -775,11 +768,7 @@ class MissionRunner:
         self._emit(LegStarted(t=self.now(), frm=frm, to=to, leg=len(self._s.flown) - 1,
                               legs=len(self._s.flown), length_m=self._hop_length(frm, to),
                               soc=tel.soc, planned_soc=tel.soc))
-        x, y, z = self._target(to)
-        await self._command(lambda: self.vehicle.goto(
-            x, y, z, speed_mps=self.profile.speed_mps,
-            tolerance_m=self.options.arrive_tolerance_m,
-        ))
+        await self._fly_to(to)
 
     async def _over(self, node: str) -> None:
         """Get over ``node``'s fly point if the vehicle is not there (or on its roof).
@@ -791,9 +780,12 @@ class MissionRunner:
         tel = self._tel()
         if tel.landed == LandedState.ON_GROUND:
             return
+        if math.dist((tel.x, tel.y, tel.z), self._target(node)) > self.options.arrive_tolerance_m:
+            await self._fly_to(node)
+
+    async def _fly_to(self, node: str) -> None:
+        """Fly straight to ``node``'s fly point at cruise, until within the arrival tolerance."""
         x, y, z = self._target(node)
-        if math.dist((tel.x, tel.y, tel.z), (x, y, z)) <= self.options.arrive_tolerance_m:
-            return
         await self._command(lambda: self.vehicle.goto(
             x, y, z, speed_mps=self.profile.speed_mps,
             tolerance_m=self.options.arrive_tolerance_m,
@@ -804,11 +796,7 @@ class MissionRunner:
         if tel.landed != LandedState.ON_GROUND and (
                 self._offset(node, tel) > self.options.arrive_tolerance_m):
             # Handed over early at a node flown past (or braked short): get over the pad first.
-            x, y, z = self._target(node)
-            await self._command(lambda: self.vehicle.goto(
-                x, y, z, speed_mps=self.profile.speed_mps,
-                tolerance_m=self.options.arrive_tolerance_m,
-            ))
+            await self._fly_to(node)
         if self.options.roof_landing == "land":
             await self._command(self.vehicle.land)
         else:
@@ -1028,8 +1016,6 @@ class MissionRunner:
             s.replan_why = f"SoC {soc:.3f} at {node}: {target} would be below the reserve"
 
     def _nominal_drain(self) -> float:
-        from planners.energy import drain_rate
-
         return drain_rate(self.profile, self._s.request.payload_kg)
 
     async def _recover(self, node: str, why: str) -> None:

@@ -123,7 +123,7 @@ async def fly(
     options: RunnerOptions | None = None, speedup: float = SPEEDUP, battery: str = "charges",
 ) -> tuple[MissionResult, list[Event], Any]:
     opts = vehicle_options(graph, profile, req.source, speedup=speedup)
-    vehicle = open_vehicle("sim", dataclasses.replace(opts, battery=battery))
+    vehicle = open_vehicle(f"sim:{battery}", opts)
     await vehicle.connect()
     vehicle.payload_kg = req.payload_kg  # type: ignore[attr-defined]
     vehicle.drain_factor = drain_factor  # type: ignore[attr-defined]
