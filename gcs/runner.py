@@ -535,7 +535,8 @@ class MissionRunner:
                 if await self._replan(nxt, tel.soc, why, airborne=True):
                     await self._over(nxt)
                     continue
-                alt = self._free_pad_near(nxt) if self._busy_now(nxt) else None
+                busy = self._busy_now(nxt)  # after the solve: a window may have ended
+                alt = self._free_pad_near(nxt) if busy else None
                 if alt is not None:
                     # Too little charge to plan on from the air, and this pad is taken: land
                     # on the best free pad in reach (the real reserve, not the planning one).
@@ -546,7 +547,7 @@ class MissionRunner:
                     await self._divert(nxt, alt)
                     s.flown.append(alt)
                     nxt = alt
-                elif self._busy_now(nxt):
+                elif busy:
                     self._emit(Deviation(
                         t=self.now(), node=nxt, soc=self._tel().soc, planned_soc=tel.soc,
                         reason=f"pad {nxt} is busy and no free pad is in reach: landing on it"))
