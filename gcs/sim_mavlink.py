@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     from gcs.cli import UsageError
     from links import Origin, PadSpec
     from links.kinematics import LocalFrame
-    from links.mavlink import parse_endpoint, signing_key_from
+    from links.mavproto import parse_endpoint, signing_key_from
     from links.mavsim import MavSim
     from maps.load import load_map
     from planners.energy import DEFAULT_PROFILE, load_profile

@@ -1,6 +1,7 @@
 """Vehicle links: one interface, with simulated, MAVLink and Tello backends."""
 
-from links.open import VehicleOptions, open_vehicle
+from links.open import open_vehicle
+from links.options import VehicleOptions
 from links.vehicle import (
     BadVehicleUrl,
     CommandDenied,

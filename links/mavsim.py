@@ -34,7 +34,7 @@ from links.kinematics import (
     SimClock,
     battery_voltage,
 )
-from links.mavlink import (
+from links.mavproto import (
     COPTER_MODES,
     FENCE,
     LANDED,

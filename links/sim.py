@@ -26,7 +26,7 @@ from links.vehicle import (
 from planners.energy import DEFAULT_PROFILE, PROFILES
 
 if TYPE_CHECKING:
-    from links.open import VehicleOptions
+    from links.options import VehicleOptions
 
 MAV_RESULT_DENIED = 2
 MAV_RESULT_FAILED = 4

@@ -56,7 +56,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from links.kinematics import LocalFrame
-from links.open import VehicleOptions
+from links.options import VehicleOptions
 from links.vehicle import (
     BadVehicleUrl,
     CommandDenied,
