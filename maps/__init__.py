@@ -3,8 +3,9 @@
 from maps.load import BUNDLED, load_map, local_projection, map_to_geojson, save_map
 from maps.model import Building, CityMap, MapError, NoFlyZone, Pad
 from maps.netio import load_network, save_network
-from maps.network import build_network, without_chargers
+from maps.network import build_network
 from maps.osm import import_osm, load_osm
+from maps.pads import pad_of, with_busy, without_busy, without_chargers
 from maps.render import render_svg
 from maps.synth import synth_city, synth_geojson
 
@@ -22,10 +23,13 @@ __all__ = [
     "load_osm",
     "local_projection",
     "map_to_geojson",
+    "pad_of",
     "render_svg",
     "save_map",
     "save_network",
     "synth_city",
     "synth_geojson",
+    "with_busy",
+    "without_busy",
     "without_chargers",
 ]

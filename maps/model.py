@@ -5,7 +5,9 @@ Geometry is in the map's local east-north-up frame, in metres around ``CityMap.o
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 from shapely.geometry.base import BaseGeometry
 
@@ -16,7 +18,7 @@ class MapError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class Pad:
-    """A rooftop landing pad (design.md section 1).
+    """A rooftop landing pad (docs/maps.md).
 
     ``charger`` False means the drone may land but not charge. ``charge_per_s`` None means the
     drone profile's own rate. ``busy`` holds ``(t0, t1)`` windows in seconds after the plan's
@@ -28,7 +30,7 @@ class Pad:
     busy: tuple[tuple[float, float], ...] = ()
 
     def to_json(self) -> bool | dict[str, object]:
-        """The ``pad`` property as design.md writes it."""
+        """The ``pad`` property as docs/maps.md writes it."""
         if self.charge_per_s is None and not self.busy:
             return self.charger
         out: dict[str, object] = {"busy": [list(w) for w in self.busy]}
@@ -41,7 +43,14 @@ class Pad:
 
 @dataclass(frozen=True, slots=True)
 class Building:
-    """A building footprint (local metres) with its roof height and pad."""
+    """A building footprint (local metres) with its roof height and pad.
+
+    ``height_source`` says where the height came from when the map records it ("tagged",
+    "levels", "estimated-type", "estimated-nearby", "floor", "default"; see ``maps.heights``).
+    ``obstacle_only`` True: the building blocks lines of sight but its roof is no network node
+    (an estimated roof is not a landing pad). ``part_of`` names the building whose part this
+    one is (an OSM ``building:part``, or a footprint drawn inside another).
+    """
 
     id: str
     footprint: BaseGeometry
@@ -50,17 +59,28 @@ class Building:
     min_height: float = 0.0
     pad: Pad = field(default_factory=Pad)
     mission_pad: int | None = None
+    height_source: str | None = None
+    obstacle_only: bool = False
+    part_of: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
 class NoFlyZone:
-    """A polygon (local metres) closed to flight between ``floor`` and ``ceiling`` metres."""
+    """A polygon (local metres) closed to flight between ``floor`` and ``ceiling`` metres.
+
+    Zones imported from airspace data (``maps.ed269``) keep their ``restriction`` (for example
+    "PROHIBITED", "REQ_AUTHORISATION") and ``applicability`` (the time windows the zone is
+    active in, as the source wrote them; empty: always). The network treats every zone as
+    always active.
+    """
 
     id: str
     polygon: BaseGeometry
     floor: float = 0.0
     ceiling: float = float("inf")
     name: str | None = None
+    restriction: str | None = None
+    applicability: tuple[Mapping[str, Any], ...] = field(default=(), compare=False)
 
 
 @dataclass(frozen=True, slots=True)

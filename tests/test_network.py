@@ -233,7 +233,11 @@ def test_first_pass_shadows_settle_only_blocked_pairs() -> None:
     """The geometry-free shadow pass is active, and every pair it settles is truly blocked."""
     import shapely
 
-    from maps.network import _near_taller, _Obstacles, _segments, _shadowed, candidate_pairs
+    from maps.los import Obstacles as _Obstacles
+    from maps.los import segments_of as _segments
+    from maps.network import candidate_pairs
+    from maps.shadow import near_taller as _near_taller
+    from maps.shadow import shadowed as _shadowed
 
     rng = np.random.default_rng(5)
     blds = []
@@ -280,7 +284,10 @@ def test_cheap_meeting_certificates_agree_with_geos(width_m: float) -> None:
     """``_meets`` settles most pairs without GEOS; every answer must be GEOS's ``intersects``."""
     import shapely
 
-    from maps.network import _meets, _Obstacles, _pieces, _segments
+    from maps.los import Obstacles as _Obstacles
+    from maps.los import meets_piece as _meets
+    from maps.los import pieces_of as _pieces
+    from maps.los import segments_of as _segments
 
     rng = np.random.default_rng(11)
     n = 300
