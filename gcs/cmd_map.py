@@ -110,7 +110,7 @@ def network_from_args(args: argparse.Namespace) -> tuple[CityMap, nx.Graph, Dron
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
-    """Add ``skyway map build|edges|info|import|synth|render``."""
+    """Add ``skyway map build|edges|info|import|check|synth|render``."""
     top = sub.add_parser("map", help="build, inspect, import and draw skyway maps")
     msub = top.add_subparsers(dest="map_command", metavar="SUBCOMMAND",
                               parser_class=type(top))
@@ -128,13 +128,34 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p = msub.add_parser("info", parents=[common], help="the map's name, origin, counts and nodes")
     p.set_defaults(func=cmd_info)
 
-    p = msub.add_parser("import", parents=[common], help="convert an OSM extract to a map")
-    p.add_argument("file", metavar="FILE", help=".osm or .osm.pbf extract")
+    p = msub.add_parser("import", parents=[common],
+                        help="convert an OSM extract to a map, or add zones to a map")
+    p.add_argument("file", metavar="FILE", help=".osm or .osm.pbf extract, or a GeoJSON map")
     p.add_argument("--out", required=True, metavar="FILE", help="GeoJSON map to write")
     p.add_argument("--default-height", type=_metres(positive=True),
                    default=None, metavar="M",
-                   help="height for buildings with no height or levels (default: skip them)")
+                   help="height for buildings with no height or levels (default: estimated)")
+    p.add_argument("--pads-on-estimated", action="store_true",
+                   help="make roofs with an estimated height landing pads too (default: they "
+                        "are obstacles only)")
+    p.add_argument("--skip-untagged", action="store_true",
+                   help="leave out buildings with no height or levels: UNSAFE, the network "
+                        "then ignores real buildings")
+    p.add_argument("--zones", metavar="FILE", action="append", default=[],
+                   help="merge the UAS geographical zones of an ED-269 JSON file as no-fly zones")
+    p.add_argument("--ground-amsl", type=float, default=None, metavar="M",
+                   help="the ground's elevation above mean sea level, for AMSL zone limits")
+    p.add_argument("--ground-wgs84", type=float, default=None, metavar="M",
+                   help="the ground's height above the WGS84 ellipsoid, for WGS84 zone limits")
+    p.add_argument("--authorisation-as-no-fly", action="store_true",
+                   help="treat zones that need an authorisation (REQ_AUTHORISATION, "
+                        "CONDITIONAL) as no-fly")
     p.set_defaults(func=cmd_import)
+
+    p = msub.add_parser("check", parents=[common], help="a health report of a map")
+    p.add_argument("file", metavar="MAP", nargs="?", default=None,
+                   help="the map (default: --map)")
+    p.set_defaults(func=cmd_check)
 
     p = msub.add_parser("synth", parents=[common], help="write a synthetic city")
     p.add_argument("--buildings", type=int, required=True, metavar="N")
@@ -215,16 +236,14 @@ def cmd_edges(args: argparse.Namespace) -> int:
 
 def cmd_info(args: argparse.Namespace) -> int:
     """``skyway map info``."""
-    import numpy as np
-    import shapely
+    from maps.roofs import roofs_of
 
     city = load_city(args)
-    roofs = shapely.point_on_surface(np.array([b.footprint for b in city.buildings]))
-    xy = shapely.get_coordinates(roofs)
+    roofs = roofs_of(city)
     nodes = [
         {"id": b.id, "name": b.name, "x": round(float(p[0]), 3), "y": round(float(p[1]), 3),
          "z": b.height, "pad": b.pad.to_json(), "mission_pad": b.mission_pad}
-        for b, p in zip(city.buildings, xy, strict=True)
+        for b, p, ok in zip(city.buildings, roofs.xy, roofs.node.tolist(), strict=True) if ok
     ]
     if args.json:
         _emit({"name": city.name, "origin": list(city.origin), "buildings": len(city.buildings),
@@ -244,20 +263,90 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_import(args: argparse.Namespace) -> int:
-    """``skyway map import FILE --out F``."""
-    from maps.osm import import_osm
-
+def _caught(fn: Any) -> tuple[Any, list[str]]:
+    """``fn()`` and the messages of the warnings it raised."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        city = import_osm(args.file, args.out, default_height=args.default_height)
-    for w in caught:
-        print(f"skyway: warning: {w.message}", file=sys.stderr)
+        out = fn()
+    return out, [str(w.message) for w in caught]
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    """``skyway map import FILE --out F [--zones Z ...]``."""
+    from maps.ed269 import Zones, load_ed269
+    from maps.geojson import parse_collection, read_json, write_geojson
+    from maps.health import map_health
+    from maps.load import OSM_SUFFIXES
+    from maps.osm import import_osm
+
+    zones = Zones()
+    for zfile in args.zones:
+        z = load_ed269(zfile, ground_amsl=args.ground_amsl, ground_wgs84=args.ground_wgs84,
+                       authorisation_as_no_fly=args.authorisation_as_no_fly)
+        zones.features += z.features
+        zones.authorisation += z.authorisation
+        zones.unrestricted += z.unrestricted
+        zones.below_ground += z.below_ground
+        zones.timed += z.timed
+    src = Path(args.file)
+    if src.name.lower().endswith(OSM_SUFFIXES):
+        city, msgs = _caught(lambda: import_osm(
+            src, args.out, default_height=args.default_height,
+            pads_on_estimated=args.pads_on_estimated, skip_untagged=args.skip_untagged,
+            extra_features=zones.features))
+    else:
+        if not src.exists():
+            raise _usage(f"{src}: map file not found")
+        raw = read_json(src, source=str(src), what="GeoJSON")
+        if isinstance(raw, dict) and isinstance(raw.get("features"), list):
+            raw["features"] = raw["features"] + zones.features
+        city, msgs = _caught(lambda: parse_collection(raw, source=str(src)))
+        write_geojson(raw, args.out)
+    for m in msgs:
+        print(f"skyway: warning: {m}", file=sys.stderr)
+    if zones.authorisation:
+        what = "no-fly" if args.authorisation_as_no_fly else "left out"
+        print(f"skyway: warning: zones that need an authorisation ({what}; "
+              f"--authorisation-as-no-fly makes them no-fly): {', '.join(zones.authorisation)}",
+              file=sys.stderr)
+    if zones.timed:
+        print("skyway: warning: zones with time windows are kept as always active: "
+              + ", ".join(zones.timed), file=sys.stderr)
+    health = map_health(city, repaired=sum("repaired" in m for m in msgs),
+                        refused=sum("refused" in m for m in msgs))
+    unsafe = bool(args.skip_untagged) and any("UNSAFE" in m for m in msgs)
     if args.json:
         _emit({"out": str(args.out), "buildings": len(city.buildings),
-               "origin": list(city.origin)})
+               "origin": list(city.origin), "zones_added": len(zones.features),
+               "zones_needing_authorisation": zones.authorisation,
+               "unsafe_for_flight": unsafe, "health": health})
     else:
-        print(f"wrote {args.out}: {len(city.buildings)} buildings from {Path(args.file).name}")
+        print(f"wrote {args.out}: {len(city.buildings)} buildings from {src.name}")
+        print(f"  {health['estimated_heights']} estimated heights "
+              f"({health['obstacle_only']} obstacles only), {health['pads']} pads, "
+              f"{health['parts']} parts, {health['nested_footprints']} nested footprints, "
+              f"{health['no_fly_zones']} no-fly zones ({len(zones.features)} added)")
+        if unsafe:
+            print("  UNSAFE for flight: buildings without heights were left out, so lines of "
+                  "sight may pass through them")
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    """``skyway map check MAP``: the health report."""
+    from maps.health import health_rows, map_health
+    from maps.load import load_map
+
+    name = args.file or getattr(args, "map", None) or "sydney-cbd"
+    city, msgs = _caught(lambda: load_map(name))
+    for m in msgs:
+        print(f"skyway: warning: {m}", file=sys.stderr)
+    report = map_health(city, repaired=sum("repaired" in m for m in msgs),
+                        refused=sum("refused" in m for m in msgs))
+    if args.json:
+        _emit(report)
+        return 0
+    _table(f"map check: {city.name} ({city.source})", health_rows(report))
     return 0
 
 

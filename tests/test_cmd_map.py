@@ -194,7 +194,10 @@ def test_osm_warnings_are_one_line_each(tmp_path: Path, capsys: pytest.CaptureFi
         '<way id="2"><nd ref="5"/><nd ref="6"/><nd ref="7"/><nd ref="5"/>'
         '<tag k="building" v="yes"/></way></osm>', encoding="utf-8")
     code, out, err = _run(capsys, "map", "info", "--map", str(osm), "--json")
-    assert code == 0 and json.loads(out)["buildings"] == 1
+    info = json.loads(out)
+    # Every footprint is an obstacle: way/2 has an estimated height, so it is no node.
+    assert code == 0 and info["buildings"] == 2 and [n["id"] for n in info["nodes"]] == ["way/1"]
     assert err.count("\n") == 1 and "skyway: warning:" in err and "way/2" in err
+    assert "estimated height" in err
     with pytest.warns(UserWarning, match="way/2"):
-        assert shapely.is_valid(load_map(osm).buildings[0].footprint)
+        assert all(shapely.is_valid(b.footprint) for b in load_map(osm).buildings)

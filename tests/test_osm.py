@@ -13,6 +13,7 @@ from shapely.geometry import Polygon
 
 from gcs.cli import main
 from maps.load import load_map
+from maps.heights import FLOOR_M
 from maps.model import MapError
 from maps.osm import ATTRIBUTION, load_osm, parse_height, read_osm
 
@@ -100,7 +101,8 @@ def test_collection_properties_and_attribution() -> None:
     assert raw["skyway"]["attribution"] == ATTRIBUTION
     props = {f["properties"]["id"]: f["properties"] for f in raw["features"]}
     assert props["way/25009838"] == {"id": "way/25009838", "height": 9.0,
-                                     "building:levels": 3.0, "name": "Опекунский совет"}
+                                     "building:levels": 3.0, "name": "Опекунский совет",
+                                     "height_source": "levels"}
     assert raw["features"][0]["geometry"]["type"] == "Polygon"
 
 
@@ -125,13 +127,26 @@ HEIGHTS_OSM = """<?xml version="1.0" encoding="UTF-8"?>
 def test_height_units_min_height_and_skipped_buildings(tmp_path: Path) -> None:
     path = tmp_path / "h.osm"
     path.write_text(HEIGHTS_OSM, encoding="utf-8")
-    with pytest.warns(UserWarning, match=r"skipped 1 building\(s\) .* \(way/101\)"):
+    # By default every footprint is an obstacle: way/101 gets an estimated height.
+    with pytest.warns(UserWarning, match=r"1 building\(s\) .* estimated height \(way/101;"):
         city = load_osm(path)
-    (b,) = city.buildings
+    b, est = city.buildings
     assert (b.id, b.height, b.min_height) == ("way/100", pytest.approx(12.192), 3.0)
-    filled = load_osm(path, default_height=7.0)
+    assert (b.height_source, b.obstacle_only) == ("tagged", False)
+    assert (est.id, est.height_source, est.obstacle_only) == ("way/101", "floor", True)
+    assert est.height == FLOOR_M
+    # Skipping it takes an explicit option, and the warning says the network is unsafe.
+    with pytest.warns(UserWarning, match=r"skipped 1 building\(s\) .* \(way/101\).*UNSAFE"):
+        skipped = load_osm(path, skip_untagged=True)
+    assert [x.id for x in skipped.buildings] == ["way/100"]
+    with pytest.warns(UserWarning, match="estimated"):
+        filled = load_osm(path, default_height=7.0)
     assert {x.id: x.height for x in filled.buildings} == {"way/100": pytest.approx(12.192),
                                                           "way/101": 7.0}
+    assert filled.buildings[1].height_source == "default"
+    with pytest.warns(UserWarning, match="obstacles and landing pads"):
+        pads = load_osm(path, pads_on_estimated=True)
+    assert not pads.buildings[1].obstacle_only
 
 
 def test_broken_osm_file_names_it(tmp_path: Path) -> None:
