@@ -201,3 +201,32 @@ def test_osm_warnings_are_one_line_each(tmp_path: Path, capsys: pytest.CaptureFi
     assert "estimated height" in err
     with pytest.warns(UserWarning, match="way/2"):
         assert all(shapely.is_valid(b.footprint) for b in load_map(osm).buildings)
+
+
+def test_map_check_reports_every_building_as_table_and_json(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    kotka = Path(__file__).parent / "data" / "kotka.osm.pbf"
+    code, out, err = _run(capsys, "map", "check", str(kotka), "--json")
+    assert code == 0
+    report = json.loads(out)
+    assert report["buildings"] == 2219 and report["estimated_heights"] == 2209
+    assert report["obstacle_only"] == 2209 and report["pads"] == 10
+    assert report["height_sources"]["levels"] == 10
+    assert err.count("\n") == 1 and "estimated height" in err
+    code, out, _ = _run(capsys, "map", "check", "--map", "testbed")
+    assert code == 0 and "mission pads" in out and "8" in out
+    code, out, err = _run(capsys, "map", "check", "nope.geojson")
+    assert code == 2 and err.count("\n") == 1 and "nope.geojson" in err
+
+
+def test_map_import_ends_with_the_health_summary_and_unsafe_skip(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    kotka = Path(__file__).parent / "data" / "kotka.osm.pbf"
+    out_map = tmp_path / "k.geojson"
+    code, out, _ = _run(capsys, "map", "import", str(kotka), "--out", str(out_map))
+    assert code == 0 and "2219 buildings" in out and "2209 estimated heights" in out
+    assert "UNSAFE" not in out
+    code, out, err = _run(capsys, "map", "import", str(kotka), "--out", str(out_map),
+                          "--skip-untagged")
+    assert code == 0 and "10 buildings" in out and "UNSAFE for flight" in out
+    assert "UNSAFE" in err
