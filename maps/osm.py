@@ -27,6 +27,7 @@ summary of all these counts.
 
 from __future__ import annotations
 
+import json
 import warnings
 from collections import Counter
 from dataclasses import dataclass, field
@@ -213,8 +214,7 @@ def read_osm(
         msg = f"{p}: no buildings in this OSM extract"
         raise MapError(msg)
 
-    origin_pt = shapely.union_all(geoms[~is_part] if (~is_part).any() else geoms).centroid
-    origin = (float(origin_pt.x), float(origin_pt.y))
+    origin = _centroid(geoms[~is_part] if (~is_part).any() else geoms)
     to_local, _ = local_projection(origin)
     local = project_geometries(geoms, to_local)
     area = shapely.area(local)
@@ -261,13 +261,12 @@ def read_osm(
     if skip_untagged:
         stats["skipped_untagged"] = int((estimated & ~drop).sum())
         drop |= estimated
-    for k in np.flatnonzero(~drop).tolist():
+    kept = np.flatnonzero(~drop)
+    texts = shapely.to_geojson(footprint[kept]).tolist() if len(kept) else []
+    for k, text in zip(kept.tolist(), texts, strict=True):
         props = _properties(ids[k], tags[k], float(height[k]), source[k], float(min_h[k]),
                             part_of[k], obstacle_only=bool(estimated[k]) and not pads_on_estimated)
-        gj = shapely.geometry.mapping(footprint[k])
-        features.append({"type": "Feature", "properties": props,
-                         "geometry": {"type": gj["type"], "coordinates": _lists(
-                             gj["coordinates"])}})
+        features.append({"type": "Feature", "properties": props, "geometry": json.loads(text)})
         stats[f"height_{source[k]}"] += 1
     features.sort(key=lambda f: _id_key(f["properties"]["id"]))
     stats["kept"] = len(features)
@@ -392,10 +391,13 @@ def _properties(fid: str, tags: dict[str, str], height: float, source: str | Non
     return props
 
 
-def _lists(obj: Any) -> Any:
-    if isinstance(obj, list | tuple):
-        return [_lists(v) for v in obj]
-    return obj
+def _centroid(geoms: np.ndarray) -> tuple[float, float]:
+    """The area-weighted centroid (lon, lat) of the footprints: their union's centroid when
+    they do not overlap, without the cost of the union."""
+    area = shapely.area(geoms)
+    c = shapely.get_coordinates(shapely.centroid(geoms))
+    w = area / area.sum() if area.sum() > 0 else np.full(len(area), 1 / len(area))
+    return float(w @ c[:, 0]), float(w @ c[:, 1])
 
 
 def _id_key(fid: str) -> tuple[str, int]:
