@@ -23,9 +23,9 @@ import osmium
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from maps.geojson import parse_collection  # noqa: E402
-from maps.network import build_network  # noqa: E402
-from maps.osm import read_osm  # noqa: E402
+from maps.geojson import parse_collection
+from maps.network import build_network
+from maps.osm import read_osm
 
 TYPES = ("yes", "residential", "house", "apartments", "garage", "retail", "office")
 
