@@ -78,7 +78,7 @@ def _read(p: Path) -> _Raw:
     factory = osmium.geom.WKBFactory()
     keys = osmium.filter.KeyFilter("building", "building:part")
     kinds = osmium.osm.AREA | osmium.osm.RELATION | osmium.osm.WAY
-    ways: dict[str, tuple[dict[str, str], list[tuple[float, float]]]] = {}
+    ways: list[int] = []  # building ways, to find those libosmium built no area for
     try:
         fp = (osmium.FileProcessor(str(p)).with_areas(keys)
               .with_filter(osmium.filter.EntityFilter(kinds))
@@ -89,10 +89,9 @@ def _read(p: Path) -> _Raw:
                     _building_relation(obj, raw)
                 continue
             if isinstance(obj, osmium.osm.Way):
-                tags = dict(obj.tags)
-                if _is_building(tags) or _is_part(tags):
-                    ways[f"way/{obj.id}"] = (tags, [(n.location.lon, n.location.lat)
-                                                    for n in obj.nodes if n.location.valid()])
+                t = obj.tags
+                if t.get("building", "no") != "no" or t.get("building:part", "no") != "no":
+                    ways.append(obj.id)
                 continue
             if not isinstance(obj, osmium.osm.Area):
                 continue
@@ -114,7 +113,10 @@ def _read(p: Path) -> _Raw:
     except RuntimeError as exc:
         msg = f"{p}: not a readable OSM file ({exc})"
         raise MapError(msg) from exc
-    _clipped_ways(ways, raw)
+    built = {int(f[4:]) for f in (*raw.ids, *raw.refused) if f.startswith("way/")}
+    missing = [w for w in ways if w not in built]
+    if missing:
+        _clipped_ways(p, missing, raw)
     return raw
 
 
@@ -126,22 +128,30 @@ def _is_part(tags: dict[str, str]) -> bool:
     return tags.get("building:part", "no") != "no"
 
 
-def _clipped_ways(ways: dict[str, tuple[dict[str, str], list[tuple[float, float]]]],
-                  raw: _Raw) -> None:
+def _clipped_ways(p: Path, missing: list[int], raw: _Raw) -> None:
     """Building ways libosmium built no area for (cut by the extract's edge, not closed, or
-    broken rings): the convex hull of the nodes the extract has, at least 1 m across."""
-    built = set(raw.ids) | set(raw.refused)
-    for fid, (tags, pts) in ways.items():
-        if fid in built or not pts:
+    broken rings): the convex hull of the nodes the extract has, at least 1 m across. A second
+    pass reads just these ways, with node locations."""
+    import osmium
+
+    fp = (osmium.FileProcessor(str(p)).with_locations()
+          .with_filter(osmium.filter.EntityFilter(osmium.osm.WAY))
+          .with_filter(osmium.filter.IdFilter(missing)))
+    for w in fp:
+        if not isinstance(w, osmium.osm.Way):
+            continue
+        pts = [(n.location.lon, n.location.lat) for n in w.nodes if n.location.valid()]
+        if not pts:
             continue
         hull = shapely.convex_hull(shapely.multipoints(pts))
         if hull.geom_type != "Polygon" or hull.area < 1e-10:  # under about 1 m2
             hull = shapely.buffer(hull, 1e-5)  # a point or a line: about a metre around it
-        raw.ids.append(fid)
+        tags = dict(w.tags)
+        raw.ids.append(f"way/{w.id}")
         raw.tags.append(tags)
         raw.part.append(not _is_building(tags))
         raw.wkb.append(shapely.to_wkb(hull))
-        raw.clipped.append(fid)
+        raw.clipped.append(f"way/{w.id}")
 
 
 def _building_relation(rel: Any, raw: _Raw) -> None:
