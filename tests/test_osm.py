@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 import xml.etree.ElementTree as ET
@@ -272,11 +273,14 @@ def _blocked_independently(city: CityMap, u: str, v: str, G: nx.Graph, width: fl
     return out
 
 
-@pytest.mark.parametrize("pads_on_estimated", [False, True], ids=["default", "all-pads"])
-def test_no_kotka_edge_meets_a_footprint_it_should_clear(pads_on_estimated: bool) -> None:
-    city = _quiet_load(KOTKA, pads_on_estimated=pads_on_estimated)
+@pytest.mark.parametrize(("path", "pads_on_estimated", "max_range"),
+                         [(KOTKA, False, None), (KOTKA, True, 120.0), (HELSINKI, False, 150.0)],
+                         ids=["kotka", "kotka-all-pads", "helsinki-3d"])
+def test_no_edge_meets_a_footprint_it_should_clear(
+        path: Path, pads_on_estimated: bool, max_range: float | None) -> None:
+    city = _quiet_load(path, pads_on_estimated=pads_on_estimated)
     width = 1.0
-    G = build_network(city, width_m=width, max_range_m=None if not pads_on_estimated else 120.0)
+    G = build_network(city, width_m=width, max_range_m=max_range)
     assert G.number_of_edges() > 10
     tree = shapely.STRtree([b.footprint for b in city.buildings])
     by_index = city.buildings
@@ -394,3 +398,81 @@ def test_helsinki_roofs_never_share_an_xy_point() -> None:
     assert report["buildings"] == len(city.buildings)
     assert report["nested_footprints"] >= 10 and report["roofs_inside_other_buildings"] >= 1
     assert sum(report["height_sources"].values()) == report["buildings"]
+
+
+def _random_extract(path: Path, n: int, seed: int) -> tuple[dict[str, Polygon], set[str]]:
+    """A seeded random extract the repo does not hold (pyosmium's writer): overlapping and
+    nested rectangles, tagged, levelled and untagged buildings, raised building parts.
+    Returns each way's rectangle in lon/lat, and the ids of the building:part ways."""
+    rng = np.random.default_rng(seed)
+    m = 1 / 111_320.0
+    rects: dict[str, Polygon] = {}
+    parts: set[str] = set()
+    with osmium.SimpleWriter(str(path)) as out:
+        boxes = []
+        for i in range(n):
+            x, y = rng.uniform(0, 400, 2)
+            w, d = rng.uniform(6, 40, 2)
+            if i % 10 == 9:  # drawn inside the previous one
+                px, py, pw, pd = boxes[-1]
+                x, y, w, d = px + pw * 0.25, py + pd * 0.25, pw * 0.5, pd * 0.5
+            boxes.append((x, y, w, d))
+        def lonlat(x: float, y: float) -> tuple[float, float]:
+            return round(24.9 + x * m * 2, 7), round(60.2 + y * m, 7)  # as OSM stores them
+
+        for i, (x, y, w, d) in enumerate(boxes):
+            for k, (dx, dy) in enumerate(((0, 0), (w, 0), (w, d), (0, d))):
+                out.add_node(osmium.osm.mutable.Node(id=4 * i + k + 1,
+                                                     location=lonlat(x + dx, y + dy)))
+        for i, (x, y, w, d) in enumerate(boxes):
+            kind = rng.random()
+            tags = {"building": "yes"}
+            if kind < 0.3:
+                tags["height"] = f"{rng.uniform(5, 60):.1f}"
+            elif kind < 0.55:
+                tags["building:levels"] = str(int(rng.integers(1, 12)))
+            elif kind < 0.7:
+                tags = {"building:part": "yes", "height": f"{rng.uniform(25, 60):.1f}",
+                        "min_height": f"{rng.uniform(8, 20):.1f}"}
+                parts.add(f"way/{i + 1}")
+            first = 4 * i + 1
+            out.add_way(osmium.osm.mutable.Way(
+                id=i + 1, nodes=[first, first + 1, first + 2, first + 3, first], tags=tags))
+            rects[f"way/{i + 1}"] = Polygon([
+                lonlat(x + dx, y + dy) for dx, dy in ((0, 0), (w, 0), (w, d), (0, d))])
+    return rects, parts
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_an_unseen_extract_gives_no_edge_through_a_building_below_its_roof(
+        tmp_path: Path, seed: int) -> None:
+    path = tmp_path / "unseen.osm.pbf"
+    rects, parts = _random_extract(path, 160, seed)
+    city = _quiet_load(path, pads_on_estimated=True)
+    report = map_health(city)
+    assert report["buildings"] == len(city.buildings) and report["nested_footprints"] >= 10
+    width = 2.0
+    G = build_network(city, width_m=width, max_range_m=250.0)
+    assert G.number_of_edges() > 100
+    # Each way as drawn (its own rectangle, not the imported footprint), at its imported band;
+    # only an outline with building:parts is what its parts leave of it (they give the shape).
+    to_local, _ = local_projection(city.origin)
+    outlines = {b.part_of for b in city.buildings if b.id in parts and b.part_of is not None}
+    drawn = []
+    for b in city.buildings:
+        ring = np.asarray(rects[b.id].exterior.coords)
+        x, y = to_local(ring[:, 0], ring[:, 1])
+        own = Polygon(np.column_stack([x, y]))
+        if b.id in outlines:
+            assert b.footprint.difference(own).area < 0.5  # a remainder, inside the outline
+            own = b.footprint
+        drawn.append(dataclasses.replace(b, footprint=own))
+    as_drawn = dataclasses.replace(city, buildings=tuple(drawn))
+    tree = shapely.STRtree([b.footprint for b in drawn])
+    for u, v in G.edges():
+        a, b = G.nodes[u], G.nodes[v]
+        corridor = LineString([(a["x"], a["y"]), (b["x"], b["y"])]).buffer(width / 2,
+                                                                           cap_style="flat")
+        near = [drawn[k] for k in tree.query(corridor, predicate="intersects")]
+        sub = dataclasses.replace(as_drawn, buildings=tuple(near))
+        assert _blocked_independently(sub, u, v, G, width) == [], (u, v)
