@@ -8,7 +8,8 @@ The file is a GeoJSON FeatureCollection (RFC 7946, lon/lat via the map's local f
 - an edge is a LineString feature ``{"kind": "edge", "source", "target", "length",
   "length_xy", ...}`` from roof to roof;
 - a no-fly zone is a Polygon feature ``{"kind": "no-fly", "id", "name", "floor", "ceiling",
-  "local"}`` (``ceiling`` null when unbounded);
+  "local"}`` (``ceiling`` null when unbounded), with ``restriction`` and ``applicability`` when
+  the zone has them (airspace imported from ED-269);
 - the graph attributes sit in the top-level ``"skyway"`` member with ``"kind": "network"``.
 
 The local x, y, z (and each zone's local geometry) are kept in the properties, so a round trip
@@ -108,6 +109,10 @@ def network_to_geojson(G: nx.Graph) -> dict[str, Any]:
         props = {"kind": "no-fly", "id": z.id, "name": z.name, "floor": z.floor,
                  "ceiling": z.ceiling if math.isfinite(z.ceiling) else None,
                  "local": _lists(mapping(z.polygon))}
+        if z.restriction is not None:
+            props["restriction"] = z.restriction
+        if z.applicability:
+            props["applicability"] = [dict(a) for a in z.applicability]
         features.append(_feature(gj["type"], _lists(gj["coordinates"]), props))
     meta: dict[str, Any] = {"kind": FORMAT_KIND, "version": FORMAT_VERSION}
     for key, value in G.graph.items():
@@ -202,9 +207,16 @@ def _zone(props: Mapping[str, Any], where: str) -> NoFlyZone:
                                                     or isinstance(ceiling, int | float)):
         msg = f"{where}: no-fly zone 'floor' and 'ceiling' must be numbers (ceiling may be null)"
         raise MapError(msg)
+    restriction = props.get("restriction")
+    applicability = props.get("applicability") or []
+    if not (restriction is None or isinstance(restriction, str)) or not isinstance(
+            applicability, list):
+        msg = f"{where}: no-fly zone 'restriction' must be a string, 'applicability' a list"
+        raise MapError(msg)
     return NoFlyZone(id=str(props.get("id")), polygon=polygon, floor=float(floor),
                      ceiling=math.inf if ceiling is None else float(ceiling),
-                     name=props.get("name"))
+                     name=props.get("name"), restriction=restriction,
+                     applicability=tuple(applicability))
 
 
 def _origin(value: object, where: str) -> tuple[float, float]:

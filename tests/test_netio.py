@@ -31,6 +31,8 @@ def hand_city() -> CityMap:
     zones = (
         NoFlyZone("Z1", box(-20, -80, 20, -40), name="Barracks"),
         NoFlyZone("Z2", Point(150, 150).buffer(20), floor=10.0, ceiling=120.0),
+        NoFlyZone("Z3", box(200, 200, 220, 230), restriction="PROHIBITED",
+                  applicability=({"permanent": "NO", "startDateTime": "2026-01-01T00:00:00Z"},)),
     )
     return CityMap("hand", ORIGIN, blds, zones)
 
@@ -60,6 +62,8 @@ def test_round_trip_is_exact(tmp_path: Path) -> None:
     assert H.nodes["B"]["pad"] == Pad(charger=False, charge_per_s=0.002,
                                       busy=((10.0, 20.0), (50.0, 80.5)))
     assert H.graph["no_fly"][1].ceiling == 120.0 and math.isinf(H.graph["no_fly"][0].ceiling)
+    z3 = H.graph["no_fly"][2]
+    assert z3.restriction == "PROHIBITED" and z3.applicability == G.graph["no_fly"][2].applicability
     # And again: a loaded network saves to the same file.
     again = tmp_path / "again.geojson"
     save_network(H, again)
@@ -88,7 +92,7 @@ def test_file_is_geojson_with_points_lines_and_lonlat(tmp_path: Path) -> None:
     kinds = [(f["geometry"]["type"], f["properties"]["kind"]) for f in feats]
     assert kinds.count(("Point", "node")) == 5
     assert kinds.count(("LineString", "edge")) == G.number_of_edges()
-    assert kinds.count(("Polygon", "no-fly")) == 2
+    assert kinds.count(("Polygon", "no-fly")) == 3
     to_local, _ = local_projection(ORIGIN)
     points = {}
     for f in feats:
