@@ -6,7 +6,11 @@ the rest untagged with a ``building=*`` type, so their heights are estimated and
 obstacles only). Prints the seconds of each step: writing the extract, ``read_osm`` (tags,
 heights, parts), ``parse_collection`` (validation and projection) and ``build_network``.
 
-    python bench/osm.py [--buildings 100000] [--seed 1] [--range 250]
+    python bench/osm.py [--buildings 100000] [--seed 1] [--range 250] [--real]
+
+``--real`` first prints, for the two real extracts in tests/data (Kotka, Helsinki), the
+buildings kept and estimated and the network (1 m wide corridor, no range limit) by default and
+with ``--pads-on-estimated``.
 """
 
 from __future__ import annotations
@@ -66,12 +70,35 @@ def write_extract(path: Path, n: int, seed: int) -> None:
                 id=i + 1, nodes=[first, first + 1, first + 2, first + 3, first], tags=tags))
 
 
+DATA = Path(__file__).resolve().parent.parent / "tests" / "data"
+
+
+def real_extracts() -> None:
+    """Kept and estimated buildings, nodes and edges of the two shipped extracts."""
+    for name in ("kotka.osm.pbf", "helsinki.osm.pbf"):
+        for pads in (False, True):
+            t0 = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                collection = read_osm(DATA / name, pads_on_estimated=pads)
+                city = parse_collection(collection, source=name)
+            G = build_network(city, width_m=1.0)
+            s = collection["skyway"]["import"]
+            print(f"{name}{' --pads-on-estimated' if pads else ''}: {s['kept']} buildings kept "
+                  f"({s['estimated']} estimated, {s.get('clipped', 0)} cut by the extract's "
+                  f"edge), {G.number_of_nodes()} nodes, {G.number_of_edges()} edges, "
+                  f"{time.perf_counter() - t0:.1f} s")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--buildings", type=int, default=100_000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--range", type=float, default=250.0, help="network max range, metres")
+    ap.add_argument("--real", action="store_true", help="also the two real extracts")
     args = ap.parse_args()
+    if args.real:
+        real_extracts()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "synth.osm.pbf"
         t0 = time.perf_counter()

@@ -27,7 +27,8 @@ from maps.units import number as _number
 
 LEVEL_HEIGHT_M = 3.0  # height falls back to building:levels x 3 m (docs/maps.md)
 MISSION_PADS = range(1, 9)  # Tello EDU mission pads carry ids 1..8
-HEIGHT_SOURCES = ("tagged", "levels", "estimated-type", "estimated-nearby", "floor", "default")
+HEIGHT_SOURCES = ("tagged", "levels", "outline", "estimated-type", "estimated-nearby", "floor",
+                  "default")
 
 
 def read_json(path: Path, *, source: str, what: str) -> Any:

@@ -46,7 +46,8 @@ class Building:
     """A building footprint (local metres) with its roof height and pad.
 
     ``height_source`` says where the height came from when the map records it ("tagged",
-    "levels", "estimated-type", "estimated-nearby", "floor", "default"; see ``maps.heights``).
+    "levels", "outline", "estimated-type", "estimated-nearby", "floor", "default"; see
+    ``maps.heights``).
     ``obstacle_only`` True: the building blocks lines of sight but its roof is no network node
     (an estimated roof is not a landing pad). ``part_of`` names the building whose part this
     one is (an OSM ``building:part``, or a footprint drawn inside another).

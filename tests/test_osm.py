@@ -23,7 +23,7 @@ from maps.heights import ESTIMATED, FLOOR_M
 from maps.load import load_map
 from maps.model import CityMap, MapError
 from maps.network import build_network
-from maps.osm import ATTRIBUTION, load_osm, parse_height, read_osm
+from maps.osm import ATTRIBUTION, import_osm, load_osm, parse_height, read_osm
 
 DATA = Path(__file__).parent / "data"
 MOSCOW = DATA / "moscow-solyanka.osm"
@@ -338,6 +338,20 @@ def test_building_parts_give_the_shape_with_their_bands(tmp_path: Path) -> None:
     assert (raised.height, raised.min_height, raised.part_of) == (30.0, 20.0, "way/100")
     bridge = by_id["way/130"]
     assert (bridge.height, bridge.min_height, bridge.part_of) == (30.0, 20.0, None)
+
+
+def test_a_part_without_height_takes_its_outline_height_and_is_no_pad(tmp_path: Path) -> None:
+    text = PARTS_OSM.format(bridge_floor=20).replace(
+        '<tag k="building:part" v="yes"/><tag k="building:levels" v="2"/>',
+        '<tag k="building:part" v="yes"/>')
+    path = tmp_path / "parts.osm"
+    path.write_text(text, encoding="utf-8")
+    out = tmp_path / "parts.geojson"
+    with pytest.warns(UserWarning, match="1 building"):
+        city = import_osm(path, out)
+    low = next(b for b in city.buildings if b.id == "way/101")
+    assert (low.height, low.height_source, low.obstacle_only) == (30.0, "outline", True)
+    assert load_map(out).buildings == city.buildings  # the map format takes it back
 
 
 @pytest.mark.parametrize(("floor", "edge"), [(20, True), (5, False)])
