@@ -127,3 +127,27 @@ def test_cli_import_merges_zones_and_bad_zones_exit_2(
     err = capsys.readouterr().err
     assert err.count("\n") == 1
     assert "zone 'KOT-A1': field 'geometry[1].uomDimensions' must be M or FT" in err
+
+
+def _one(geometry: dict[str, Any]) -> dict[str, Any]:
+    return {"features": [{"identifier": "Z", "restriction": "PROHIBITED",
+                          "geometry": [geometry]}]}
+
+
+def test_wgs84_needs_the_ground_ellipsoid_height_and_low_bands_are_clipped() -> None:
+    square = {"type": "Polygon", "coordinates": [[[0, 0], [0.001, 0], [0.001, 0.001],
+                                                  [0, 0.001], [0, 0]]]}
+    g = {"uomDimensions": "M", "lowerLimit": 30, "lowerVerticalReference": "WGS84",
+         "upperLimit": 90, "upperVerticalReference": "WGS84", "horizontalProjection": square}
+    with pytest.raises(MapError, match=r"zone 'Z'.*is WGS84.*--ground-wgs84"):
+        parse_ed269(_one(g))
+    zones = parse_ed269(_one(g), ground_wgs84=50.0)
+    # 30-90 m above the ellipsoid over ground 50 m above it: 0-40 m above the ground.
+    assert _bands(zones) == {"Z": (0.0, 40.0)}
+    # A band wholly below the ground is dropped, and said so.
+    low = parse_ed269(_one(g), ground_wgs84=95.0)
+    assert low.features == [] and low.below_ground == ["Z"]
+    # No upperLimit: unbounded.
+    open_top = dict(g, lowerVerticalReference="AGL", lowerLimit=0)
+    del open_top["upperLimit"]
+    assert _bands(parse_ed269(_one(open_top))) == {"Z": (0.0, None)}

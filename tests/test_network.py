@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from shapely import Polygon, box
+from shapely import Point, Polygon, box
 
 from maps.model import Building, CityMap, MapError, NoFlyZone, Pad
 from maps.network import build_network
@@ -357,3 +357,43 @@ def test_graph_is_what_add_edges_from_builds() -> None:
     assert G[a][b] is G[b][a]  # one shared edge dict, as add_edges_from makes
     G.remove_edge(a, b)
     assert not G.has_edge(b, a) and G.number_of_edges() == H.number_of_edges() - 1
+
+
+def test_pad_edits_return_new_graphs_and_leave_the_original() -> None:
+    from maps.pads import pad_of, with_busy, without_busy, without_chargers
+
+    city = CityMap("pads", (0.0, 0.0), (
+        Building("A", box(0, 0, 10, 10), 20.0),
+        Building("B", box(50, 0, 60, 10), 20.0, pad=Pad(charge_per_s=0.01)),
+    ))
+    G = build_network(city, width_m=1.0)
+    busy = with_busy(G, "A", (5.0, 9.0))
+    assert busy is not G and pad_of(busy, "A").busy == ((5.0, 9.0),)
+    assert pad_of(G, "A") == Pad()
+    twice = with_busy(busy, "A", (20.0, 30.0))
+    assert pad_of(twice, "A").busy == ((5.0, 9.0), (20.0, 30.0))
+    free = without_busy(twice, "A")
+    assert free is not twice and pad_of(free, "A").busy == () and pad_of(twice, "A").busy
+    bare = without_chargers(busy)
+    assert not pad_of(bare, "A").charger and not pad_of(bare, "B").charger
+    assert pad_of(bare, "B").charge_per_s == 0.01 and pad_of(bare, "A").busy == ((5.0, 9.0),)
+    assert bare.graph["charging"] is False and "charging" not in busy.graph
+    assert pad_of(busy, "B").charger
+
+
+def test_obstacle_only_and_covered_roofs_are_no_nodes_but_block() -> None:
+
+    city = CityMap("roofs", (0.0, 0.0), (
+        Building("A", box(0, 0, 10, 10), 20.0),
+        Building("B", box(100, 0, 110, 10), 20.0),
+        Building("wall", box(50, -20, 55, 30), 40.0, obstacle_only=True),
+        Building("podium", box(200, 0, 260, 60), 10.0),
+        Building("inside", box(220, 20, 240, 40), 5.0),  # within the podium's volume
+        Building("tower", box(200, 0, 230, 30), 50.0),  # on the podium's corner
+    ))
+    G = build_network(city, width_m=1.0)
+    assert set(G.nodes) == {"A", "B", "podium", "tower"}
+    assert not G.has_edge("A", "B")  # the obstacle-only wall blocks it
+    p = Point(G.nodes["podium"]["x"], G.nodes["podium"]["y"])
+    assert city.buildings[3].footprint.contains(p)
+    assert not city.buildings[5].footprint.intersects(p)  # not under the tower
