@@ -232,7 +232,8 @@ def parse_collection(raw: object, *, source: str = "map") -> CityMap:
     if "origin" in meta:
         origin = (float(meta["origin"][0]), float(meta["origin"][1]))
     else:
-        c = shapely.union_all([r["geom"] for r in b_rows]).centroid
+        # make_valid: an invalid footprint (repaired below) must not break the union.
+        c = shapely.union_all(shapely.make_valid([r["geom"] for r in b_rows])).centroid
         origin = (float(c.x), float(c.y))
     to_local, _ = local_projection(origin)
     rows = b_rows + z_rows

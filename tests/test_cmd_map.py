@@ -230,3 +230,35 @@ def test_map_import_ends_with_the_health_summary_and_unsafe_skip(
                           "--skip-untagged")
     assert code == 0 and "10 buildings" in out and "UNSAFE for flight" in out
     assert "UNSAFE" in err
+
+
+def test_map_check_counts_repaired_polygons_zones_and_overlaps(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    def sq(x: float, y: float, s: float) -> list[list[list[float]]]:
+        return [[[x, y], [x + s, y], [x + s, y + s], [x, y + s], [x, y]]]
+
+    bowtie = [[[0.002, 0], [0.0022, 0.0002], [0.0022, 0], [0.002, 0.0002], [0.002, 0]]]
+    feats = [
+        {"type": "Feature", "properties": {"id": "outer", "height": 20},
+         "geometry": {"type": "Polygon", "coordinates": sq(0, 0, 0.001)}},
+        {"type": "Feature", "properties": {"id": "inner", "height": 30},
+         "geometry": {"type": "Polygon", "coordinates": sq(0.0004, 0.0004, 0.0002)}},
+        {"type": "Feature", "properties": {"id": "side", "height": 10},
+         "geometry": {"type": "Polygon", "coordinates": sq(0.0009, 0.0004, 0.0004)}},
+        {"type": "Feature", "properties": {"id": "bowtie", "height": 10},
+         "geometry": {"type": "Polygon", "coordinates": bowtie}},
+        {"type": "Feature", "properties": {"id": "z", "kind": "no-fly", "floor": 5,
+                                           "ceiling": 60, "restriction": "PROHIBITED"},
+         "geometry": {"type": "Polygon", "coordinates": sq(0.004, 0, 0.001)}},
+    ]
+    path = tmp_path / "m.geojson"
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": feats}),
+                    encoding="utf-8")
+    code, out, err = _run(capsys, "map", "check", str(path), "--json")
+    assert code == 0 and "repaired" in err
+    r = json.loads(out)
+    assert (r["buildings"], r["repaired_polygons"], r["nested_footprints"]) == (4, 1, 1)
+    assert r["overlapping_footprints"] == 1 and r["covered_roofs"] >= 1
+    assert r["zones"] == [{"id": "z", "name": None, "floor": 5.0, "ceiling": 60.0,
+                           "restriction": "PROHIBITED", "time_windows": 0}]
+    assert r["height_sources"] == {"given": 4} and r["pads"] == 4
