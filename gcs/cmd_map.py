@@ -62,7 +62,7 @@ def _metres(*, positive: bool) -> Any:
 
 def add_network_options(p: argparse.ArgumentParser) -> None:
     """The options ``network_from_args`` reads: --width, --clearance, --max-range,
-    --no-charging."""
+    --no-charging, --zones-at, --zones-for."""
     p.add_argument("--width", type=_metres(positive=True), default=None, metavar="M",
                    help="corridor width in metres (default: the drone's width_m)")
     p.add_argument("--clearance", type=_metres(positive=False), default=0.0,
@@ -72,6 +72,34 @@ def add_network_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-charging", action="store_true",
                    help="no pad charges: plan for a vehicle that cannot charge on a pad (a "
                         "Tello needs a battery swap; SITL cannot always reset its estimate)")
+    p.add_argument("--zones-at", type=_instant, default=None, metavar="ISO",
+                   help="UTC start of the flights (ISO 8601): zones whose time windows keep "
+                        "them inactive all through --zones-for are left out (default: every "
+                        "zone is always active)")
+    p.add_argument("--zones-for", type=_seconds, default=3 * 3600.0,
+                   metavar="S", help="seconds the flights span from --zones-at (default 3 h)")
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        msg = f"want a number of seconds, got {text!r}"
+        raise argparse.ArgumentTypeError(msg) from None
+    if not (math.isfinite(value) and value > 0):
+        msg = f"must be > 0 seconds, got {text!r}"
+        raise argparse.ArgumentTypeError(msg)
+    return value
+
+
+def _instant(text: str) -> Any:
+    from maps.zonetime import parse_instant
+
+    t = parse_instant(text)
+    if t is None:
+        msg = f"want an ISO 8601 date-time such as 2026-06-01T09:00Z, got {text!r}"
+        raise argparse.ArgumentTypeError(msg)
+    return t
 
 
 def load_city(args: argparse.Namespace) -> CityMap:
@@ -89,13 +117,27 @@ def load_city(args: argparse.Namespace) -> CityMap:
 def network_from_args(args: argparse.Namespace) -> tuple[CityMap, nx.Graph, DroneProfile]:
     """Load ``--map``, pick the drone and build the network, per the options on ``args``.
 
-    Reads ``map``, ``drone``, and, when present, ``width``, ``clearance``, ``max_range`` and
-    ``no_charging`` (see ``add_network_options``); missing attributes take their defaults.
+    Reads ``map``, ``drone``, and, when present, ``width``, ``clearance``, ``max_range``,
+    ``no_charging``, ``zones_at`` and ``zones_for`` (see ``add_network_options``); missing
+    attributes take their defaults.
     """
     from maps.network import build_network
     from planners.energy import DEFAULT_PROFILE, load_profile
 
     city = load_city(args)
+    at = getattr(args, "zones_at", None)
+    if at is not None:
+        from datetime import timedelta
+
+        from maps.zonetime import active_zones
+
+        span = float(getattr(args, "zones_for", 3 * 3600.0))
+        active = active_zones(city, at, at + timedelta(seconds=span))
+        left = sorted({z.id for z in city.no_fly} - {z.id for z in active.no_fly})
+        if left:
+            print(f"skyway: note: zones inactive through the flights, left out: "
+                  f"{', '.join(left)}", file=sys.stderr)
+        city = active
     profile = load_profile(getattr(args, "drone", None) or city.drone or DEFAULT_PROFILE)
     width = getattr(args, "width", None) or profile.width_m
     clearance = getattr(args, "clearance", None) or 0.0

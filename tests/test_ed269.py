@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +17,7 @@ from maps.geojson import parse_collection
 from maps.load import load_map
 from maps.model import MapError
 from maps.units import FEET_M
+from maps.zonetime import may_be_active, parse_instant
 
 DATA = Path(__file__).parent / "data"
 SAMPLE = DATA / "ed269-sample.json"
@@ -151,3 +153,55 @@ def test_wgs84_needs_the_ground_ellipsoid_height_and_low_bands_are_clipped() -> 
     open_top = dict(g, lowerVerticalReference="AGL", lowerLimit=0)
     del open_top["upperLimit"]
     assert _bands(parse_ed269(_one(open_top))) == {"Z": (0.0, None)}
+
+
+def _utc(text: str) -> datetime:
+    t = parse_instant(text)
+    assert t is not None
+    return t
+
+
+WEEKDAYS_7_19 = [{"permanent": "NO", "startDateTime": "2026-01-01T00:00:00Z",
+                  "endDateTime": "2026-12-31T23:59:59Z",
+                  "schedule": [{"day": ["MON", "TUE", "WED", "THU", "FRI"],
+                                "startTime": "07:00", "endTime": "19:00"}]}]
+
+
+@pytest.mark.parametrize(
+    ("start", "hours", "active"),
+    [("2026-06-03T10:00Z", 1, True),  # a Wednesday, in hours
+     ("2026-06-03T19:30Z", 1, False),  # after hours
+     ("2026-06-03T18:30Z", 1, True),  # the span reaches into the window
+     ("2026-06-06T10:00Z", 5, False),  # a Saturday
+     ("2026-06-07T23:00Z", 9, True),  # Sunday night into Monday morning
+     ("2027-02-01T10:00Z", 1, False),  # after endDateTime
+     ("2025-06-02T10:00Z", 24 * 30, False)],  # before startDateTime
+)
+def test_time_windows_say_when_a_zone_may_be_active(start: str, hours: float,
+                                                    active: bool) -> None:
+    t0 = _utc(start)
+    assert may_be_active(WEEKDAYS_7_19, t0, t0 + timedelta(hours=hours)) is active
+    assert may_be_active([], t0, t0) and may_be_active([{"permanent": "YES"}], t0, t0)
+    assert may_be_active([{"permanent": "NO", "startDateTime": "soon"}], t0, t0)  # unreadable
+
+
+def test_cli_zones_at_leaves_out_zones_inactive_through_the_flights(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "kotka.geojson"
+    assert main(["map", "import", str(KOTKA), "--out", str(out), "--zones", str(SAMPLE),
+                 "--ground-amsl", "10"]) == 0
+    capsys.readouterr()
+    assert main(["map", "build", "--map", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["no_fly_zones"] == 2
+    # Saturday: the weekday helipad zone KOT-P2 is inactive, KOT-P1 is permanent.
+    assert main(["map", "build", "--map", str(out), "--zones-at", "2026-06-06T10:00Z",
+                 "--json"]) == 0
+    res = capsys.readouterr()
+    assert json.loads(res.out)["no_fly_zones"] == 1 and "left out: KOT-P2" in res.err
+    try:
+        code = main(["map", "build", "--map", str(out), "--zones-at", "next tuesday"])
+    except SystemExit as exc:  # argparse refusing an option value
+        code = int(exc.code or 0)
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--zones-at" in err
