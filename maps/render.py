@@ -1,6 +1,7 @@
 """Draw a map and its skyway network as a standalone SVG, for a person to look at.
 
-Buildings are shaded by height (light low, dark tall), no-fly zones are hatched red (dashed edge
+Buildings are shaded by height (light low, dark tall; dashed outline: an estimated height, an
+obstacle but no pad), no-fly zones are hatched red (dashed edge
 when the zone has a ceiling), network edges are thin lines and an optional path is drawn bold.
 """
 
@@ -83,9 +84,13 @@ def render_svg(
     out.append('<g id="buildings">')
     for b in city.buildings:
         label = f"{b.name or b.id}: {b.height:g} m"
+        dash = ""
+        if b.obstacle_only:  # an estimated roof: an obstacle, no pad (dashed outline)
+            label += f" ({b.height_source or 'estimated'}, no pad)"
+            dash = ' stroke-dasharray="3,2"'
         out.append(
             f'<path d="{_path_d(b.footprint, fx)}" fill="{_shade(b.height, top)}" '
-            f'stroke="#555" stroke-width="{stroke:.2f}" data-id={quoteattr(b.id)}>'
+            f'stroke="#555" stroke-width="{stroke:.2f}"{dash} data-id={quoteattr(b.id)}>'
             f"<title>{escape(label)}</title></path>"
         )
     out.append("</g>")

@@ -262,3 +262,14 @@ def test_map_check_counts_repaired_polygons_zones_and_overlaps(
     assert r["zones"] == [{"id": "z", "name": None, "floor": 5.0, "ceiling": 60.0,
                            "restriction": "PROHIBITED", "time_windows": 0}]
     assert r["height_sources"] == {"given": 4} and r["pads"] == 4
+
+
+def test_render_dashes_the_estimated_roofs(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                           ) -> None:
+    kotka = Path(__file__).parent / "data" / "kotka.osm.pbf"
+    svg = tmp_path / "k.svg"
+    code, _, _ = _run(capsys, "map", "render", "--map", str(kotka), "--svg", str(svg),
+                      "--no-edges")
+    text = svg.read_text(encoding="utf-8")
+    assert code == 0 and text.count("<path") >= 2219
+    assert text.count('stroke-dasharray="3,2"') == 2209 and text.count("no pad)") == 2209
