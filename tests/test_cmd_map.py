@@ -194,7 +194,82 @@ def test_osm_warnings_are_one_line_each(tmp_path: Path, capsys: pytest.CaptureFi
         '<way id="2"><nd ref="5"/><nd ref="6"/><nd ref="7"/><nd ref="5"/>'
         '<tag k="building" v="yes"/></way></osm>', encoding="utf-8")
     code, out, err = _run(capsys, "map", "info", "--map", str(osm), "--json")
-    assert code == 0 and json.loads(out)["buildings"] == 1
+    info = json.loads(out)
+    # Every footprint is an obstacle: way/2 has an estimated height, so it is no node.
+    assert code == 0 and info["buildings"] == 2 and [n["id"] for n in info["nodes"]] == ["way/1"]
     assert err.count("\n") == 1 and "skyway: warning:" in err and "way/2" in err
+    assert "estimated height" in err
     with pytest.warns(UserWarning, match="way/2"):
-        assert shapely.is_valid(load_map(osm).buildings[0].footprint)
+        assert all(shapely.is_valid(b.footprint) for b in load_map(osm).buildings)
+
+
+def test_map_check_reports_every_building_as_table_and_json(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    kotka = Path(__file__).parent / "data" / "kotka.osm.pbf"
+    code, out, err = _run(capsys, "map", "check", str(kotka), "--json")
+    assert code == 0
+    report = json.loads(out)
+    assert report["buildings"] == 2219 and report["estimated_heights"] == 2209
+    assert report["obstacle_only"] == 2209 and report["pads"] == 10
+    assert report["height_sources"]["levels"] == 10
+    assert err.count("\n") == 1 and "estimated height" in err
+    code, out, _ = _run(capsys, "map", "check", "--map", "testbed")
+    assert code == 0 and "mission pads" in out and "8" in out
+    code, out, err = _run(capsys, "map", "check", "nope.geojson")
+    assert code == 2 and err.count("\n") == 1 and "nope.geojson" in err
+
+
+def test_map_import_ends_with_the_health_summary_and_unsafe_skip(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    kotka = Path(__file__).parent / "data" / "kotka.osm.pbf"
+    out_map = tmp_path / "k.geojson"
+    code, out, _ = _run(capsys, "map", "import", str(kotka), "--out", str(out_map))
+    assert code == 0 and "2219 buildings" in out and "2209 estimated heights" in out
+    assert "UNSAFE" not in out
+    code, out, err = _run(capsys, "map", "import", str(kotka), "--out", str(out_map),
+                          "--skip-untagged")
+    assert code == 0 and "10 buildings" in out and "UNSAFE for flight" in out
+    assert "UNSAFE" in err
+
+
+def test_map_check_counts_repaired_polygons_zones_and_overlaps(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    def sq(x: float, y: float, s: float) -> list[list[list[float]]]:
+        return [[[x, y], [x + s, y], [x + s, y + s], [x, y + s], [x, y]]]
+
+    bowtie = [[[0.002, 0], [0.0022, 0.0002], [0.0022, 0], [0.002, 0.0002], [0.002, 0]]]
+    feats = [
+        {"type": "Feature", "properties": {"id": "outer", "height": 20},
+         "geometry": {"type": "Polygon", "coordinates": sq(0, 0, 0.001)}},
+        {"type": "Feature", "properties": {"id": "inner", "height": 30},
+         "geometry": {"type": "Polygon", "coordinates": sq(0.0004, 0.0004, 0.0002)}},
+        {"type": "Feature", "properties": {"id": "side", "height": 10},
+         "geometry": {"type": "Polygon", "coordinates": sq(0.0009, 0.0004, 0.0004)}},
+        {"type": "Feature", "properties": {"id": "bowtie", "height": 10},
+         "geometry": {"type": "Polygon", "coordinates": bowtie}},
+        {"type": "Feature", "properties": {"id": "z", "kind": "no-fly", "floor": 5,
+                                           "ceiling": 60, "restriction": "PROHIBITED"},
+         "geometry": {"type": "Polygon", "coordinates": sq(0.004, 0, 0.001)}},
+    ]
+    path = tmp_path / "m.geojson"
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": feats}),
+                    encoding="utf-8")
+    code, out, err = _run(capsys, "map", "check", str(path), "--json")
+    assert code == 0 and "repaired" in err
+    r = json.loads(out)
+    assert (r["buildings"], r["repaired_polygons"], r["nested_footprints"]) == (4, 1, 1)
+    assert r["overlapping_footprints"] == 1 and r["covered_roofs"] >= 1
+    assert r["zones"] == [{"id": "z", "name": None, "floor": 5.0, "ceiling": 60.0,
+                           "restriction": "PROHIBITED", "time_windows": 0}]
+    assert r["height_sources"] == {"given": 4} and r["pads"] == 4
+
+
+def test_render_dashes_the_estimated_roofs(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                           ) -> None:
+    kotka = Path(__file__).parent / "data" / "kotka.osm.pbf"
+    svg = tmp_path / "k.svg"
+    code, _, _ = _run(capsys, "map", "render", "--map", str(kotka), "--svg", str(svg),
+                      "--no-edges")
+    text = svg.read_text(encoding="utf-8")
+    assert code == 0 and text.count("<path") >= 2219
+    assert text.count('stroke-dasharray="3,2"') == 2209 and text.count("no pad)") == 2209
