@@ -176,7 +176,7 @@ def parse_pad(value: object, where: str) -> Pad:
     if not isinstance(value, dict):
         msg = f"{where}: field 'pad' must be true, false or an object, got {value!r}"
         raise MapError(msg)
-    unknown = sorted(set(value) - {"charge_per_s", "busy", "charger"})
+    unknown = sorted(set(value) - {"charge_per_s", "busy", "charger", "slots"})
     if unknown:
         msg = f"{where}: field 'pad' has unknown key {unknown[0]!r}"
         raise MapError(msg)
@@ -205,7 +205,11 @@ def parse_pad(value: object, where: str) -> Pad:
             msg = f"{where}: field 'pad.busy[{k}]' must have t0 < t1, got {w!r}"
             raise MapError(msg)
         busy.append((pair[0], pair[1]))
-    return Pad(charger=charger, charge_per_s=rate, busy=tuple(sorted(busy)))
+    slots = value.get("slots", 1)
+    if isinstance(slots, bool) or not isinstance(slots, int) or slots < 1:
+        msg = f"{where}: field 'pad.slots' must be an integer >= 1, got {slots!r}"
+        raise MapError(msg)
+    return Pad(charger=charger, charge_per_s=rate, busy=tuple(sorted(busy)), slots=slots)
 
 
 def _lonlat_geometry(feature: Mapping[str, Any], where: str) -> BaseGeometry:

@@ -20,22 +20,26 @@ class Pad:
 
     ``charger`` False means the drone may land but not charge. ``charge_per_s`` None means the
     drone profile's own rate. ``busy`` holds ``(t0, t1)`` windows in seconds after the plan's
-    epoch during which the pad cannot be landed on.
+    epoch during which the pad cannot be landed on. ``slots`` is how many drones it holds at
+    once (a fleet shares it; a single delivery never needs more than one).
     """
 
     charger: bool = True
     charge_per_s: float | None = None
     busy: tuple[tuple[float, float], ...] = ()
+    slots: int = 1
 
     def to_json(self) -> bool | dict[str, object]:
         """The ``pad`` property as design.md writes it."""
-        if self.charge_per_s is None and not self.busy:
+        if self.charge_per_s is None and not self.busy and self.slots == 1:
             return self.charger
         out: dict[str, object] = {"busy": [list(w) for w in self.busy]}
         if not self.charger:
             out["charger"] = False
         if self.charge_per_s is not None:
             out["charge_per_s"] = self.charge_per_s
+        if self.slots != 1:
+            out["slots"] = self.slots
         return out
 
 

@@ -1,0 +1,189 @@
+"""Fleet planning (docs/fleet.md): orders to drones, legs per drone, pads shared by reservation.
+
+``plan_fleet(graph, drones, orders, strategy=..., planner=...)`` runs a registered strategy
+and returns a ``FleetPlan``. Every strategy inserts orders one at a time at the end of a
+drone's schedule (``planners.fleet_legs.insertion``) against one reservation book, so no
+strategy can double-book a pad; they differ in which drone gets which order:
+
+- ``greedy``: each order by ready time to the drone that touches down at its destination first;
+- ``batch``: orders in batches; each round assigns at most one order per drone by an integer
+  program (cvxpy, HiGHS) that minimises the round's total delivery time, then inserts them;
+- ``seed``: the seed's rule; each order to the drone free first, planned as if it flew alone,
+  and flown later while a pad it needs is taken (it waits its turn).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import networkx as nx
+
+from planners.fleet_legs import (
+    DroneState,
+    FleetNetwork,
+    Insertion,
+    commit,
+    insertion,
+    lower_bound,
+)
+from planners.fleet_model import (
+    Assignment,
+    Drone,
+    FleetError,
+    FleetPlan,
+    Order,
+    Rejection,
+    Reservation,
+)
+from planners.reservations import FOREVER, Book
+
+Strategy = Callable[[FleetNetwork, Book, list[DroneState], list[Order]], list[Rejection]]
+
+
+@dataclass(frozen=True, slots=True)
+class StrategyInfo:
+    name: str
+    summary: str
+    run: Strategy
+
+
+_STRATEGIES: dict[str, StrategyInfo] = {}
+
+
+def strategy(name: str, summary: str) -> Callable[[Strategy], Strategy]:
+    """Decorator: register a fleet strategy under ``name``."""
+
+    def deco(fn: Strategy) -> Strategy:
+        _STRATEGIES[name] = StrategyInfo(name, summary, fn)
+        return fn
+
+    return deco
+
+
+def strategies() -> list[StrategyInfo]:
+    """Every registered strategy (``batch`` registers on first use)."""
+    import planners.fleet_opt  # noqa: F401  (registers "batch")
+
+    return list(_STRATEGIES.values())
+
+
+DEFAULT_STRATEGY = "greedy"
+
+
+def plan_fleet(
+    graph: nx.Graph, drones: Sequence[Drone], orders: Sequence[Order], *,
+    strategy: str = DEFAULT_STRATEGY, planner: str = "mixed",
+    rejected: Sequence[Rejection] = (), order_lines: int | None = None,
+) -> FleetPlan:
+    """Plan ``orders`` for ``drones`` on ``graph`` with ``strategy`` and back-end ``planner``.
+
+    ``rejected`` are the lines already rejected by the reader; ``order_lines`` counts every
+    order line (default: the orders plus those rejections).
+    """
+    known = {s.name: s for s in strategies()}
+    if strategy not in known:
+        msg = f"unknown fleet strategy {strategy!r}; available: {', '.join(known)}"
+        raise FleetError(msg)
+    t0 = time.perf_counter()
+    net = FleetNetwork(graph, planner)
+    slots = {p: pad.slots for p, pad in net.pads.items()}
+    busy = {p: tuple(pad.busy) for p, pad in net.pads.items() if pad.busy}
+    book = Book(slots=slots, busy=busy)
+    states = _start(book, drones)
+    out = known[strategy].run(net, book, states, sorted(orders, key=lambda o: (o.ready_s, o.line)))
+    ms = (time.perf_counter() - t0) * 1e3
+    count = order_lines if order_lines is not None else len(orders) + len(rejected)
+    return _result(strategy, book, states, [*rejected, *out], count, ms, orders)
+
+
+def _start(book: Book, drones: Sequence[Drone]) -> list[DroneState]:
+    states = []
+    for d in drones:
+        if not book.free_from(d.start, d.ready_s):
+            msg = f"drone {d.id!r}: start pad {d.start!r} is full or busy from {d.ready_s:g} s"
+            raise FleetError(msg)
+        tail = book.add(d.start, d.id, d.ready_s, FOREVER)
+        states.append(DroneState(drone=d, node=d.start, t=d.ready_s, soc=d.soc, tail=tail))
+    return states
+
+
+def _result(name: str, book: Book, states: list[DroneState], rejected: list[Rejection],
+            count: int, ms: float, orders: Sequence[Order]) -> FleetPlan:
+    ready = {o.id: o.ready_s for o in orders}
+    rows: list[tuple[float, str, Assignment]] = []
+    delivery: dict[str, float] = {}
+    makespan = 0.0
+    for st in states:
+        for oid, legs in st.assignments:
+            rows.append((legs[0].depart_s, st.drone.id, Assignment(oid, st.drone.id, legs)))
+            makespan = max(makespan, legs[-1].touchdown_s)
+            if oid is not None:
+                delivery[oid] = legs[-1].touchdown_s - ready[oid]
+    rows.sort(key=lambda r: (r[0], r[1]))
+    res = [Reservation(e.pad, e.drone, e.t0, max(e.t0, makespan) if e.t1 >= FOREVER else e.t1)
+           for e in book.entries()]
+    res.sort(key=lambda r: (r.pad, r.t0, r.drone))
+    order_pos = {o.id: o.line for o in orders}
+    rejected.sort(key=lambda r: (r.line if r.line is not None else order_pos.get(r.order or "", 0)))
+    return FleetPlan(strategy=name, assignments=tuple(r[2] for r in rows),
+                     rejected=tuple(rejected), reservations=tuple(res), orders=count,
+                     delivery_s=delivery, makespan_s=makespan, plan_ms=ms)
+
+
+def best_insertion(net: FleetNetwork, book: Book, states: list[DroneState],
+                   order: Order) -> tuple[DroneState, Insertion] | str:
+    """The drone whose insertion of ``order`` touches down first, or the nearest drone's reason.
+
+    Drones are tried by a lower bound of their touchdown; once the best found is no later than
+    the next bound, the rest cannot win."""
+    ranked = sorted(states, key=lambda s: (lower_bound(net, s, order), s.drone.id))
+    best: tuple[DroneState, Insertion] | None = None
+    why: list[str] = []
+    for st in ranked:
+        if best is not None and lower_bound(net, st, order) >= best[1].touchdown_s:
+            break
+        got = insertion(net, book, st, order)
+        if isinstance(got, str):
+            why.append(f"{st.drone.id}: {got}")
+        elif best is None or got.touchdown_s < best[1].touchdown_s:
+            best = (st, got)
+    if best is None:
+        return "no drone can serve it (" + "; ".join(why[:2]) + ")"
+    return best
+
+
+@strategy("greedy", "each order by ready time to the drone that delivers it first")
+def greedy(net: FleetNetwork, book: Book, states: list[DroneState],
+           orders: list[Order]) -> list[Rejection]:
+    out: list[Rejection] = []
+    for order in orders:
+        got = best_insertion(net, book, states, order)
+        if isinstance(got, str):
+            out.append(Rejection(order.id, got, order.line))
+        else:
+            commit(book, got[0], got[1])
+    return out
+
+
+@strategy("seed", "the seed's rule: the drone free first plans alone, and waits its turn at pads")
+def seed(net: FleetNetwork, book: Book, states: list[DroneState],
+         orders: list[Order]) -> list[Rejection]:
+    out: list[Rejection] = []
+    for order in orders:
+        why: list[str] = []
+        for st in sorted(states, key=lambda s: (s.t, s.drone.id)):
+            got = insertion(net, book, st, order, seed=True)
+            if isinstance(got, Insertion):
+                commit(book, st, got)
+                break
+            why.append(f"{st.drone.id}: {got}")
+        else:
+            out.append(Rejection(order.id, "no drone can serve it (" + "; ".join(why[:2]) + ")",
+                                 order.line))
+    return out
+
+
+__all__ = ["DEFAULT_STRATEGY", "StrategyInfo", "best_insertion", "plan_fleet", "strategies",
+           "strategy"]

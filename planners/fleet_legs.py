@@ -1,0 +1,453 @@
+"""One drone, one more order: the legs that serve it against the reservation book (docs/fleet.md).
+
+A drone stands on a pad from its last touchdown, charging there when the pad has a charger.
+Serving an order appends up to three legs to its schedule: empty to the source (omitted when
+it stands there), loaded to the destination, and, when the destination is wanted by another
+drone later, a repositioning move to the nearest pad that stays free. ``Insertion`` is what a
+strategy compares; ``commit`` writes it into the book.
+
+A leg that a drone flies on the shortest path without landing is built here directly: no
+back-end can arrive earlier, and only its two ends touch pads. A leg that needs a stop goes to
+the chosen back-end on a view of the network on which every full pad is busy
+(``Book.full_windows``); the view's profile keeps ``stop_soc`` over the reserve, so that the
+landing at the leg's end keeps the drone at or above the reserve.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import networkx as nx
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from maps.model import Pad
+from planners.energy import DroneProfile, charge_time, drain_rate, soc_after_charge
+from planners.fleet_model import Drone, Leg, Order
+from planners.plan import Plan, Request, Stop
+from planners.registry import Planner, make_planner
+from planners.reservations import FOREVER, Book, Entry
+from planners.timeline import assemble
+
+TOL = 1e-9
+
+
+class FleetNetwork:
+    """The shared network: shortest paths (scipy, per source, cached) and back-end views."""
+
+    def __init__(self, graph: nx.Graph, backend: str) -> None:
+        self.graph = graph
+        self.backend = backend
+        self.ids = [str(n) for n in graph.nodes]
+        self.index = {n: k for k, n in enumerate(self.ids)}
+        rows: list[int] = []
+        cols: list[int] = []
+        vals: list[float] = []
+        for a, b, length in graph.edges(data="length"):
+            i, j = self.index[str(a)], self.index[str(b)]
+            rows += [i, j]
+            cols += [j, i]
+            vals += [float(length), float(length)]
+        n = len(self.ids)
+        self.csr = csr_matrix((vals, (rows, cols)), shape=(n, n))
+        self._sp: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.pads: dict[str, Pad] = {str(v): d.get("pad") or Pad() for v, d in graph.nodes(data=True)}
+        self._views: dict[DroneProfile, tuple[int, Planner]] = {}
+
+    def _tree(self, src: str) -> tuple[np.ndarray, np.ndarray]:
+        i = self.index[src]
+        got = self._sp.get(i)
+        if got is None:
+            dist, pred = dijkstra(self.csr, directed=True, indices=i, return_predecessors=True)
+            got = self._sp[i] = (dist, pred)
+        return got
+
+    def dist(self, a: str, b: str) -> float:
+        """Shortest network distance in metres (infinity: not connected)."""
+        return 0.0 if a == b else float(self._tree(a)[0][self.index[b]])
+
+    def path(self, a: str, b: str) -> list[str]:
+        pred = self._tree(a)[1]
+        j, i = self.index[b], self.index[a]
+        out = [j]
+        while out[-1] != i:
+            out.append(int(pred[out[-1]]))
+        return [self.ids[k] for k in reversed(out)]
+
+    def nearest(self, a: str) -> list[str]:
+        """Every node reachable from ``a`` by distance, ``a`` itself left out."""
+        dist = self._tree(a)[0]
+        order = np.argsort(dist, kind="stable")
+        return [self.ids[k] for k in order if np.isfinite(dist[k]) and self.ids[k] != a]
+
+    def rate(self, node: str, profile: DroneProfile) -> float | None:
+        """The charging rate on ``node``'s pad (None: no charger)."""
+        pad = self.pads[node]
+        if not pad.charger:
+            return None
+        return profile.charge_per_s if pad.charge_per_s is None else pad.charge_per_s
+
+    def planner(self, profile: DroneProfile, book: Book) -> Planner:
+        """The back-end on a view where full pads are busy (rebuilt when the book changed)."""
+        got = self._views.get(profile)
+        if got is not None and got[0] == book.version:
+            return got[1]
+        view = self.graph.copy()
+        for pad in {e.pad for e in book.entries()}:
+            full = book.full_windows(pad)
+            if full:
+                old: Pad = view.nodes[pad].get("pad") or Pad()
+                view.nodes[pad]["pad"] = dataclasses.replace(
+                    old, busy=tuple(sorted((*old.busy, *full))))
+        safe = dataclasses.replace(profile, reserve=min(profile.reserve + profile.stop_soc, 1.0))
+        planner = make_planner(self.backend, view, safe)
+        self._views[profile] = (book.version, planner)
+        return planner
+
+
+@dataclass
+class DroneState:
+    """Where a drone stands now (the end of its schedule so far) and what it has flown."""
+
+    drone: Drone
+    node: str
+    t: float  # touchdown (or ready) time on ``node``
+    soc: float  # SoC at ``t``
+    tail: Entry  # its open-ended stay on ``node``
+    assignments: list[tuple[str | None, tuple[Leg, ...]]] = field(default_factory=list)
+
+    def soc_at(self, net: FleetNetwork, t: float) -> float:
+        """The most SoC it can lift off with at ``t``: charging on its pad since ``self.t``."""
+        rate = net.rate(self.node, self.drone.profile)
+        if rate is None or t <= self.t:
+            return self.soc
+        return soc_after_charge(self.drone.profile, self.soc, t - self.t, rate)
+
+
+@dataclass(frozen=True, slots=True)
+class Landing:
+    """A stay that a new schedule piece adds to the book."""
+
+    pad: str
+    t0: float
+    t1: float
+
+
+@dataclass(frozen=True, slots=True)
+class Insertion:
+    """The legs that serve ``order`` with drone ``drone`` and the stays they add."""
+
+    drone: str
+    order: Order | None
+    legs: tuple[Leg, ...]  # the order's legs (to the source, loaded)
+    move: Leg | None  # a repositioning move after the drop-off, or None
+    lift_off: float  # when the drone leaves the pad it stands on now
+    landings: tuple[Landing, ...]
+    end: Landing  # its new open-ended stay
+    end_soc: float
+
+    @property
+    def touchdown_s(self) -> float:
+        """Touchdown at the order's destination."""
+        return self.legs[-1].touchdown_s
+
+    @property
+    def delivery_s(self) -> float:
+        assert self.order is not None
+        return self.touchdown_s - self.order.ready_s
+
+
+def direct_leg(net: FleetNetwork, profile: DroneProfile, src: str, dst: str, depart: float,
+               soc: float, payload: float, floor: float | None = None) -> Leg | None:
+    """The shortest path flown without a stop, when the SoC allows it (the landing at its end
+    included, after which at least ``floor`` is left: default the reserve), else None."""
+    length = net.dist(src, dst)
+    if not np.isfinite(length):
+        return None
+    t = length / profile.speed_mps
+    end = soc - t * drain_rate(profile, payload)
+    if end - profile.stop_soc < (profile.reserve if floor is None else floor) - TOL:
+        return None
+    req = Request(source=src, destination=dst, payload_kg=payload, soc=soc, depart_s=depart)
+    plan = assemble("direct", req, net.path(src, dst), (), arrive_s=depart + t, flight_s=t,
+                    soc_arrive=end)
+    return Leg(plan=plan, soc=soc, payload_kg=payload, stop_s=profile.stop_s,
+               stop_soc=profile.stop_soc)
+
+
+def direct_need(net: FleetNetwork, profile: DroneProfile, src: str, dst: str,
+                payload: float, floor: float | None = None) -> float:
+    """The lift-off SoC that the direct leg needs (above 1: none can)."""
+    t = net.dist(src, dst) / profile.speed_mps
+    base = profile.reserve if floor is None else floor
+    return base + profile.stop_soc + t * drain_rate(profile, payload)
+
+
+def backend_leg(net: FleetNetwork, book: Book, profile: DroneProfile, src: str, dst: str,
+                depart: float, soc: float, payload: float,
+                deadline: float | None, floor: float | None = None) -> Leg | str:
+    """The chosen back-end's leg on the view of the book, or its reason."""
+    if floor is not None and floor > profile.reserve:
+        # The view's reserve keeps ``floor`` after the last landing (rounded up, so that
+        # few profiles, each with its own view, are made).
+        profile = dataclasses.replace(profile, reserve=min(float(np.ceil(floor * 50) / 50), 1.0))
+    safe_reserve = profile.reserve + profile.stop_soc
+    if soc < safe_reserve - TOL:
+        return f"SoC {soc:.3f} at {src!r} is too low to fly on and land"
+    dl = None if deadline is None else max(deadline - profile.stop_s, depart)
+    req = Request(source=src, destination=dst, payload_kg=payload, soc=min(max(soc, safe_reserve), 1.0),
+                  depart_s=depart, deadline_s=dl)
+    got = net.planner(profile, book).plan(req)
+    if not isinstance(got, Plan):
+        return got.reason
+    if got.soc_arrive is None:
+        return f"back-end {net.backend!r} gave no arrival SoC"
+    for st in got.stops:
+        if not book.fits(st.node, st.arrive_s, st.depart_s):
+            return f"back-end {net.backend!r} stops on full pad {st.node!r}"
+    return Leg(plan=got, soc=req.soc, payload_kg=payload, stop_s=profile.stop_s,
+               stop_soc=profile.stop_soc)
+
+
+def best_leg(net: FleetNetwork, book: Book, profile: DroneProfile, *, src: str, t_land: float,
+             soc_land: float, earliest: float, dst: str, payload: float,
+             deadline: float | None, can_hold: Callable[[float], bool],
+             use_book: bool = True, floor: float | None = None) -> Leg | str:
+    """The earliest-landing leg from ``src`` (landed there at ``t_land`` with ``soc_land``),
+    lifting off no earlier than ``earliest``: direct now, direct after charging on ``src``
+    (when ``can_hold`` the pad until then), or the back-end's with stops."""
+    rate = net.rate(src, profile)
+
+    def soc_at(t: float) -> float:
+        if rate is None or t <= t_land:
+            return soc_land
+        return soc_after_charge(profile, soc_land, t - t_land, rate)
+
+    soc0 = soc_at(earliest)
+    leg = direct_leg(net, profile, src, dst, earliest, soc0, payload, floor)
+    if leg is not None:
+        return leg
+    options: list[Leg] = []
+    need = direct_need(net, profile, src, dst, payload, floor)
+    why = f"no route from {src!r} to {dst!r}"
+    if np.isfinite(need) and need <= 1.0 and rate is not None:
+        t_c = max(earliest, t_land + charge_time(profile, soc_land, need + 1e-9, rate))
+        if can_hold(t_c):
+            leg = direct_leg(net, profile, src, dst, t_c, min(soc_at(t_c), 1.0), payload, floor)
+            if leg is not None:
+                options.append(leg)
+        else:
+            why = f"pad {src!r} is wanted before charging there ends"
+    if np.isfinite(need) and need > 1.0 or not options:
+        view = book if use_book else Book(slots={}, busy={})
+        # Lift off at once, or after charging on ``src`` to the knee or to full.
+        tries = [(earliest, soc0)]
+        if rate is not None:
+            for level in (profile.cv_knee, 1.0):
+                if level > soc0 + 1e-6:
+                    t_c = max(earliest, t_land + charge_time(profile, soc_land, level, rate))
+                    if can_hold(t_c):
+                        tries.append((t_c, min(soc_at(t_c), 1.0)))
+        for t_off, soc_off in tries:
+            got = backend_leg(net, view, profile, src, dst, t_off, soc_off, payload, deadline,
+                              floor)
+            if isinstance(got, Leg):
+                options.append(got)
+                break
+            why = got
+    if not options:
+        return why
+    return min(options, key=lambda g: g.touchdown_s)
+
+
+def shifted(leg: Leg, delta: float) -> Leg:
+    """``leg`` flown ``delta`` seconds later, with the same SoC."""
+    if delta == 0:
+        return leg
+    p = leg.plan
+    stops = tuple(Stop(node=s.node, arrive_s=s.arrive_s + delta, soc_arrive=s.soc_arrive,
+                       wait_s=s.wait_s, charge_s=s.charge_s, depart_s=s.depart_s + delta,
+                       soc_depart=s.soc_depart) for s in p.stops)
+    plan = dataclasses.replace(p, depart_s=p.depart_s + delta, arrive_s=p.arrive_s + delta,
+                               stops=stops)
+    return dataclasses.replace(leg, plan=plan)
+
+
+def stop_landings(leg: Leg) -> list[Landing]:
+    return [Landing(s.node, s.arrive_s, s.depart_s) for s in leg.plan.stops]
+
+
+def park(net: FleetNetwork, book: Book, state: DroneState, at: str, t_land: float,
+         soc_land: float, exclude: str | None) -> tuple[Leg | None, Landing] | str:
+    """Where the drone stays after landing on ``at``: there, when it is free for good, else a
+    move to the nearest pad that is (flown direct, lifting off at once)."""
+    did = state.drone.id
+    if book.free_from(at, t_land, did) and at != exclude:
+        return None, Landing(at, t_land, FOREVER)
+    if not book.fits(at, t_land, t_land, did):
+        return f"pad {at!r} is full at {t_land:.1f} s"
+    prof = state.drone.profile
+    for k, node in enumerate(net.nearest(at)):
+        if k >= 40:
+            break
+        leg = direct_leg(net, prof, at, node, t_land, soc_land, 0.0)
+        if leg is None:
+            continue
+        if book.free_from(node, leg.touchdown_s, did):
+            return leg, Landing(node, leg.touchdown_s, FOREVER)
+    return f"no free pad to move to from {at!r}"
+
+
+def insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *,
+              seed: bool = False) -> Insertion | str:
+    """How ``state``'s drone would serve ``order`` next, or why it cannot.
+
+    ``seed``: the seed's rule; each leg is planned alone on the map (the other drones
+    unknown), then flown later until every pad it lands on is free (it waits its turn).
+    When no insertion is found, one more try charges to full before the first lift-off (the
+    source may have no charger, or no slot free for long enough to charge there).
+    """
+    got = _insertion(net, book, state, order, seed=seed, full=False)
+    if (isinstance(got, str) and state.node != order.source and state.soc < 1.0
+            and net.rate(state.node, state.drone.profile) is not None):
+        again = _insertion(net, book, state, order, seed=seed, full=True)
+        if isinstance(again, Insertion):
+            return again
+    return got
+
+
+def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *,
+               seed: bool, full: bool) -> Insertion | str:
+    prof = state.drone.profile
+    did = state.drone.id
+    p_node, s_node, d_node = state.node, order.source, order.destination
+    landings: list[Landing] = []
+    legs: list[Leg] = []
+    if p_node != s_node:
+        lead = net.dist(p_node, s_node) / prof.speed_mps + prof.stop_s
+        earliest = max(state.t, order.ready_s - lead)
+        if full:
+            rate = net.rate(p_node, prof)
+            earliest = max(earliest, state.t + charge_time(prof, state.soc, 1.0, rate))
+        floor = None
+        if net.rate(s_node, prof) is None:  # no charging at the source: arrive with enough
+            need = direct_need(net, prof, s_node, d_node, order.payload_kg)
+            floor = min(need, 1.0 - prof.stop_soc) if np.isfinite(need) else None
+        got = best_leg(net, book, prof, src=p_node, t_land=state.t, soc_land=state.soc,
+                       earliest=earliest, dst=s_node, payload=0.0, deadline=None,
+                       can_hold=lambda _t: True, use_book=not seed, floor=floor)
+        if isinstance(got, str) and floor is not None:
+            got = best_leg(net, book, prof, src=p_node, t_land=state.t, soc_land=state.soc,
+                           earliest=earliest, dst=s_node, payload=0.0, deadline=None,
+                           can_hold=lambda _t: True, use_book=not seed)
+        if isinstance(got, str):
+            return f"to the source: {got}"
+        if seed:
+            got = _wait_turn(book, did, got, lambda g: [(s_node, g.touchdown_s, g.touchdown_s)])
+            if isinstance(got, str):
+                return got
+        legs.append(got)
+        landings += stop_landings(got)
+        lift_off = got.depart_s
+        t1, soc1 = got.touchdown_s, got.soc_landed
+        if not book.fits(s_node, t1, t1, did):
+            return f"pad {s_node!r} (source) is full at {t1:.1f} s"
+    else:
+        t1, soc1 = state.t, state.soc
+        lift_off = -1.0  # set below: it lifts off with the parcel
+    own = p_node == s_node
+    hold = (lambda _t: True) if own else (lambda t: book.fits(s_node, t1, t, did))
+    dl = order.deadline_s
+    got2 = best_leg(net, book, prof, src=s_node, t_land=t1, soc_land=soc1,
+                    earliest=max(t1, order.ready_s), dst=d_node, payload=order.payload_kg,
+                    deadline=dl, can_hold=hold, use_book=not seed)
+    if isinstance(got2, str):
+        return f"to the destination: {got2}"
+    if seed:
+        def needs(g: Leg) -> list[tuple[str, float, float]]:
+            out = [] if own else [(s_node, t1, g.depart_s)]
+            return [*out, (d_node, g.touchdown_s, g.touchdown_s)]
+        got2 = _wait_turn(book, did, got2, needs)
+        if isinstance(got2, str):
+            return got2
+    if not own and not hold(got2.depart_s):
+        return f"pad {s_node!r} (source) is wanted while loading there"
+    if own:
+        lift_off = got2.depart_s
+    else:
+        landings.append(Landing(s_node, t1, got2.depart_s))
+    legs.append(got2)
+    landings += stop_landings(got2)
+    td = got2.touchdown_s
+    if dl is not None and td > dl + 1e-6:
+        return f"deadline {dl:g} s missed (touchdown {td:.1f} s)"
+    parked = park(net, book, state, d_node, td, got2.soc_landed, None)
+    if isinstance(parked, str):
+        return parked
+    move, end = parked
+    end_soc = got2.soc_landed
+    if move is not None:
+        landings.append(Landing(d_node, td, td))
+        landings += stop_landings(move)
+        end_soc = move.soc_landed
+    for ln in landings:
+        if not book.fits(ln.pad, ln.t0, ln.t1, did):
+            return f"pad {ln.pad!r} is full over [{ln.t0:.1f}, {ln.t1:.1f})"
+    return Insertion(drone=did, order=order, legs=tuple(legs), move=move, lift_off=lift_off,
+                     landings=tuple(landings), end=end, end_soc=end_soc)
+
+
+def _wait_turn(book: Book, did: str, leg: Leg,
+               needs: Callable[[Leg], list[tuple[str, float, float]]]) -> Leg | str:
+    """``leg`` delayed until every stay it needs fits: each clash waits for the lift-off of
+    the drone in the way (at most 50 times)."""
+    delta = 0.0
+    for _ in range(50):
+        g = shifted(leg, delta)
+        stays = [(ln.pad, ln.t0, ln.t1) for ln in stop_landings(g)] + needs(g)
+        clash = next(((p, a, b) for p, a, b in stays if not book.fits(p, a, b, did)), None)
+        if clash is None:
+            return g
+        pad, a, b = clash
+        ends = [e.t1 for e in book.on(pad) if e.drone != did and e.t1 > a]
+        ends += [w1 for _w0, w1 in book.busy.get(pad, ()) if w1 > a]
+        step = min(ends, default=FOREVER) - a
+        if step >= FOREVER / 2 or step <= 0:
+            return f"pad {pad!r} stays taken (waiting its turn)"
+        delta += step
+    return "waited its turn 50 times"
+
+
+def commit(book: Book, state: DroneState, ins: Insertion) -> None:
+    """Write ``ins`` into the book and move ``state`` to its end."""
+    did = state.drone.id
+    if state.tail.t0 > ins.lift_off:
+        msg = f"drone {did!r}: lift-off {ins.lift_off} before its touchdown {state.tail.t0}"
+        raise ValueError(msg)
+    book.cut(state.tail, ins.lift_off)
+    for ln in ins.landings:
+        book.add(ln.pad, did, ln.t0, ln.t1)
+    state.tail = book.add(ins.end.pad, did, ins.end.t0, FOREVER)
+    oid = None if ins.order is None else ins.order.id
+    state.assignments.append((oid, ins.legs))
+    if ins.move is not None:
+        state.assignments.append((None, (ins.move,)))
+    state.node, state.t, state.soc = ins.end.pad, ins.end.t0, ins.end_soc
+
+
+def lower_bound(net: FleetNetwork, state: DroneState, order: Order) -> float:
+    """No insertion of ``order`` for ``state`` touches down earlier than this."""
+    prof = state.drone.profile
+    t = state.t
+    if state.node != order.source:
+        t += net.dist(state.node, order.source) / prof.speed_mps + prof.stop_s
+    t = max(t, order.ready_s)
+    return t + net.dist(order.source, order.destination) / prof.speed_mps + prof.stop_s
+
+
+__all__: list[Any] = ["DroneState", "FleetNetwork", "Insertion", "commit", "insertion",
+                      "lower_bound"]

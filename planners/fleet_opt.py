@@ -1,0 +1,93 @@
+"""The ``batch`` fleet strategy: assignment rounds solved as an integer program (docs/fleet.md).
+
+Orders are taken in batches of ``BATCH`` by ready time. Each round looks at the earliest-ready
+orders still open in the batch (at most ``WINDOW`` times the number of drones), prices every
+drone-order pair by inserting the order at the end of that drone's schedule against the
+current reservation book (its delivery time: touchdown minus ready), and solves
+
+    minimise   sum c[d, o] x[d, o] - M sum x[d, o]
+    subject to sum_o x[d, o] <= 1  (each drone),  sum_d x[d, o] <= 1  (each order),  x binary
+
+with cvxpy and HiGHS: as many orders as possible, then the least total delivery time. The
+chosen pairs are inserted in ready order; an insertion that the ones before it made impossible
+is priced again next round. An order no drone can serve in a round is rejected.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from planners.fleet import strategy
+from planners.fleet_legs import DroneState, FleetNetwork, Insertion, commit, insertion
+from planners.fleet_model import Order, Rejection
+from planners.reservations import Book
+
+BATCH = 50
+WINDOW = 1.5
+
+
+def _assign(cost: np.ndarray) -> list[tuple[int, int]]:
+    """The (drone, order) pairs of the round's integer program (finite costs only)."""
+    import cvxpy as cp
+
+    ok = np.isfinite(cost)
+    pairs = [(int(d), int(o)) for d, o in zip(*np.nonzero(ok), strict=True)]
+    if not pairs:
+        return []
+    c = np.array([cost[d, o] for d, o in pairs])
+    big = float(c.max()) * len(pairs) + 1.0
+    x = cp.Variable(len(pairs), boolean=True)
+    cons = []
+    for axis in (0, 1):
+        groups: dict[int, list[int]] = {}
+        for k, p in enumerate(pairs):
+            groups.setdefault(p[axis], []).append(k)
+        for ks in groups.values():
+            if len(ks) > 1:
+                cons.append(cp.sum(x[ks]) <= 1)
+    prob = cp.Problem(cp.Minimize((c - big) @ x), cons)
+    prob.solve(solver=cp.HIGHS)
+    if x.value is None:
+        msg = f"assignment program ended {prob.status}"
+        raise RuntimeError(msg)
+    return [pairs[k] for k in np.flatnonzero(x.value > 0.5)]
+
+
+@strategy("batch", "assignment rounds over batches of orders, an integer program (cvxpy, HiGHS)")
+def batch(net: FleetNetwork, book: Book, states: list[DroneState],
+          orders: list[Order]) -> list[Rejection]:
+    out: list[Rejection] = []
+    width = max(1, math.ceil(WINDOW * len(states)))
+    for start in range(0, len(orders), BATCH):
+        open_ = list(orders[start:start + BATCH])
+        while open_:
+            window = open_[:width]
+            cost = np.full((len(states), len(window)), np.inf)
+            found: dict[tuple[int, int], Insertion] = {}
+            why: dict[int, str] = {}
+            for d, st in enumerate(states):
+                for o, order in enumerate(window):
+                    got = insertion(net, book, st, order)
+                    if isinstance(got, str):
+                        why.setdefault(o, f"{st.drone.id}: {got}")
+                    else:
+                        cost[d, o] = got.delivery_s
+                        found[d, o] = got
+            for o in range(len(window) - 1, -1, -1):
+                if not np.isfinite(cost[:, o]).any():
+                    order = window[o]
+                    out.append(Rejection(order.id, f"no drone can serve it ({why[o]})",
+                                         order.line))
+                    open_.remove(order)
+            chosen = sorted(_assign(cost), key=lambda p: (window[p[1]].ready_s, window[p[1]].line))
+            priced = book.version
+            for d, o in chosen:
+                st, order = states[d], window[o]
+                # The first pair goes in as priced; the book has changed for the others.
+                got = found[d, o] if book.version == priced else insertion(net, book, st, order)
+                if isinstance(got, Insertion):
+                    commit(book, st, got)
+                    open_.remove(order)
+    return out
