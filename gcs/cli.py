@@ -26,6 +26,7 @@ EXIT_ABORTED = 4
 # that ``skyway --help`` stays fast.
 COMMAND_MODULES = (
     "gcs.cmd_map", "gcs.cmd_plan", "gcs.cmd_compare", "gcs.cmd_sim", "gcs.cmd_fly", "gcs.cmd_gcs",
+    "gcs.cmd_fleet",
 )
 
 USER_ERRORS: tuple[type[BaseException], ...] = (

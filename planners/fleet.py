@@ -14,6 +14,7 @@ strategy can double-book a pad; they differ in which drone gets which order:
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -185,5 +186,43 @@ def seed(net: FleetNetwork, book: Book, states: list[DroneState],
     return out
 
 
-__all__ = ["DEFAULT_STRATEGY", "StrategyInfo", "best_insertion", "plan_fleet", "strategies",
-           "strategy"]
+@dataclass(frozen=True, slots=True)
+class Summary:
+    """A fleet plan's figures for ``skyway fleet compare`` and the benchmark.
+
+    ``pad_utilisation``: landed drone-seconds over slot-seconds until the makespan, on the pads
+    that the plan lands on at all (a drone standing between orders counts: it holds a slot).
+    """
+
+    strategy: str
+    orders: int
+    delivered: int
+    mean_delivery_s: float | None
+    p95_delivery_s: float | None
+    makespan_s: float
+    pad_utilisation: float
+    plan_ms: float
+    ms_per_order: float
+
+    def to_json(self) -> dict[str, object]:
+        return {k: getattr(self, k) for k in self.__slots__}
+
+
+def summarise(fp: FleetPlan, slots: dict[str, int]) -> Summary:
+    """The figures of ``fp``; ``slots`` per pad (default 1)."""
+    vals = sorted(fp.delivery_s.values())
+    p95 = None
+    if vals:
+        k = max(0, math.ceil(0.95 * len(vals)) - 1)
+        p95 = vals[k]
+    used = {r.pad for r in fp.reservations}
+    landed = sum(max(0.0, r.t1 - r.t0) for r in fp.reservations)
+    span = fp.makespan_s * sum(slots.get(p, 1) for p in used)
+    return Summary(strategy=fp.strategy, orders=fp.orders, delivered=fp.delivered,
+                   mean_delivery_s=fp.mean_delivery_s, p95_delivery_s=p95,
+                   makespan_s=fp.makespan_s, pad_utilisation=landed / span if span > 0 else 0.0,
+                   plan_ms=fp.plan_ms, ms_per_order=fp.plan_ms / max(fp.orders, 1))
+
+
+__all__ = ["DEFAULT_STRATEGY", "StrategyInfo", "Summary", "best_insertion", "plan_fleet",
+           "strategies", "strategy", "summarise"]

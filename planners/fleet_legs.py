@@ -306,8 +306,10 @@ def insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *,
               seed: bool = False) -> Insertion | str:
     """How ``state``'s drone would serve ``order`` next, or why it cannot.
 
+    Each leg is planned around the other drones (full pads are busy for the back-end); a
+    pad still taken when it lands there makes it wait its turn on the pad it stands on.
     ``seed``: the seed's rule; each leg is planned alone on the map (the other drones
-    unknown), then flown later until every pad it lands on is free (it waits its turn).
+    unknown), and only waiting resolves a clash.
     When no insertion is found, one more try charges to full before the first lift-off (the
     source may have no charger, or no slot free for long enough to charge there).
     """
@@ -346,10 +348,10 @@ def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *
                            can_hold=lambda _t: True, use_book=not seed)
         if isinstance(got, str):
             return f"to the source: {got}"
-        if seed:
-            got = _wait_turn(book, did, got, lambda g: [(s_node, g.touchdown_s, g.touchdown_s)])
-            if isinstance(got, str):
-                return got
+        # A pad taken (or busy) when it lands: it waits its turn on the pad it stands on.
+        got = _wait_turn(book, did, got, lambda g: [(s_node, g.touchdown_s, g.touchdown_s)])
+        if isinstance(got, str):
+            return got
         legs.append(got)
         landings += stop_landings(got)
         lift_off = got.depart_s
@@ -367,13 +369,13 @@ def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *
                     deadline=dl, can_hold=hold, use_book=not seed)
     if isinstance(got2, str):
         return f"to the destination: {got2}"
-    if seed:
-        def needs(g: Leg) -> list[tuple[str, float, float]]:
-            out = [] if own else [(s_node, t1, g.depart_s)]
-            return [*out, (d_node, g.touchdown_s, g.touchdown_s)]
-        got2 = _wait_turn(book, did, got2, needs)
-        if isinstance(got2, str):
-            return got2
+    def needs(g: Leg) -> list[tuple[str, float, float]]:
+        out = [] if own else [(s_node, t1, g.depart_s)]
+        return [*out, (d_node, g.touchdown_s, g.touchdown_s)]
+
+    got2 = _wait_turn(book, did, got2, needs)
+    if isinstance(got2, str):
+        return got2
     if not own and not hold(got2.depart_s):
         return f"pad {s_node!r} (source) is wanted while loading there"
     if own:

@@ -10,7 +10,8 @@ current reservation book (its delivery time: touchdown minus ready), and solves
 
 with cvxpy and HiGHS: as many orders as possible, then the least total delivery time. The
 chosen pairs are inserted in ready order; an insertion that the ones before it made impossible
-is priced again next round. An order no drone can serve in a round is rejected.
+is priced again next round. An order that no drone can serve in a round is tried once more
+after the batch (the others' moves may have freed its pads), and rejected if it still fails.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import math
 
 import numpy as np
 
-from planners.fleet import strategy
+from planners.fleet import best_insertion, strategy
 from planners.fleet_legs import DroneState, FleetNetwork, Insertion, commit, insertion
 from planners.fleet_model import Order, Rejection
 from planners.reservations import Book
@@ -62,25 +63,21 @@ def batch(net: FleetNetwork, book: Book, states: list[DroneState],
     width = max(1, math.ceil(WINDOW * len(states)))
     for start in range(0, len(orders), BATCH):
         open_ = list(orders[start:start + BATCH])
+        later: list[Order] = []
         while open_:
             window = open_[:width]
             cost = np.full((len(states), len(window)), np.inf)
             found: dict[tuple[int, int], Insertion] = {}
-            why: dict[int, str] = {}
             for d, st in enumerate(states):
                 for o, order in enumerate(window):
                     got = insertion(net, book, st, order)
-                    if isinstance(got, str):
-                        why.setdefault(o, f"{st.drone.id}: {got}")
-                    else:
+                    if isinstance(got, Insertion):
                         cost[d, o] = got.delivery_s
                         found[d, o] = got
             for o in range(len(window) - 1, -1, -1):
                 if not np.isfinite(cost[:, o]).any():
-                    order = window[o]
-                    out.append(Rejection(order.id, f"no drone can serve it ({why[o]})",
-                                         order.line))
-                    open_.remove(order)
+                    later.append(window[o])  # the others' moves may free it: once more at the end
+                    open_.remove(window[o])
             chosen = sorted(_assign(cost), key=lambda p: (window[p[1]].ready_s, window[p[1]].line))
             priced = book.version
             for d, o in chosen:
@@ -90,4 +87,10 @@ def batch(net: FleetNetwork, book: Book, states: list[DroneState],
                 if isinstance(got, Insertion):
                     commit(book, st, got)
                     open_.remove(order)
+        for order in sorted(later, key=lambda o: (o.ready_s, o.line)):
+            best = best_insertion(net, book, states, order)
+            if isinstance(best, str):
+                out.append(Rejection(order.id, best, order.line))
+            else:
+                commit(book, *best)
     return out
