@@ -57,8 +57,15 @@ class FleetNetwork:
         self._sp: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.pads: dict[str, Pad] = {str(v): d.get("pad") or Pad() for v, d in graph.nodes(data=True)}
         self._views: dict[DroneProfile, tuple[int, Planner]] = {}
+        self._view: nx.Graph | None = None
+        self._bare: dict[DroneProfile, Planner] = {}
+        self._rates: dict[DroneProfile, np.ndarray] = {}
+        self._view_version = -1
+        self._view_dirty: set[str] = set()
+        self.max_rate = max((self.pads[n].charge_per_s or 0.0 for n in self.pads
+                             if self.pads[n].charger), default=0.0)
 
-    def _tree(self, src: str) -> tuple[np.ndarray, np.ndarray]:
+    def tree(self, src: str) -> tuple[np.ndarray, np.ndarray]:
         i = self.index[src]
         got = self._sp.get(i)
         if got is None:
@@ -68,10 +75,10 @@ class FleetNetwork:
 
     def dist(self, a: str, b: str) -> float:
         """Shortest network distance in metres (infinity: not connected)."""
-        return 0.0 if a == b else float(self._tree(a)[0][self.index[b]])
+        return 0.0 if a == b else float(self.tree(a)[0][self.index[b]])
 
     def path(self, a: str, b: str) -> list[str]:
-        pred = self._tree(a)[1]
+        pred = self.tree(a)[1]
         j, i = self.index[b], self.index[a]
         out = [j]
         while out[-1] != i:
@@ -80,9 +87,17 @@ class FleetNetwork:
 
     def nearest(self, a: str) -> list[str]:
         """Every node reachable from ``a`` by distance, ``a`` itself left out."""
-        dist = self._tree(a)[0]
+        dist = self.tree(a)[0]
         order = np.argsort(dist, kind="stable")
         return [self.ids[k] for k in order if np.isfinite(dist[k]) and self.ids[k] != a]
+
+    def rates(self, profile: DroneProfile) -> np.ndarray:
+        """Every node's charging rate for ``profile`` (0: no charger), cached per profile."""
+        got = self._rates.get(profile)
+        if got is None:
+            got = self._rates[profile] = np.array(
+                [r if (r := self.rate(n, profile)) is not None else 0.0 for n in self.ids])
+        return got
 
     def rate(self, node: str, profile: DroneProfile) -> float | None:
         """The charging rate on ``node``'s pad (None: no charger)."""
@@ -91,19 +106,31 @@ class FleetNetwork:
             return None
         return profile.charge_per_s if pad.charge_per_s is None else pad.charge_per_s
 
-    def planner(self, profile: DroneProfile, book: Book) -> Planner:
-        """The back-end on a view where full pads are busy (rebuilt when the book changed)."""
+    def planner(self, profile: DroneProfile, book: Book | None) -> Planner:
+        """The back-end on a view where full pads are busy (rebuilt when the book changed);
+        with no book, on the map as it is (the seed's rule: each drone plans alone)."""
+        safe = dataclasses.replace(profile, reserve=min(profile.reserve + profile.stop_soc, 1.0))
+        if book is None:
+            bare = self._bare.get(safe)
+            if bare is None:
+                bare = self._bare[safe] = make_planner(self.backend, self.graph, safe)
+            return bare
         got = self._views.get(profile)
         if got is not None and got[0] == book.version:
             return got[1]
-        view = self.graph.copy()
-        for pad in {e.pad for e in book.entries()}:
-            full = book.full_windows(pad)
-            if full:
-                old: Pad = view.nodes[pad].get("pad") or Pad()
-                view.nodes[pad]["pad"] = dataclasses.replace(
-                    old, busy=tuple(sorted((*old.busy, *full))))
-        safe = dataclasses.replace(profile, reserve=min(profile.reserve + profile.stop_soc, 1.0))
+        if self._view is None:
+            self._view = self.graph.copy()
+        view = self._view
+        if self._view_version != book.version:
+            # One view, edited in place: the planners made on it before are dropped here.
+            self._views.clear()
+            self._view_version = book.version
+            for pad in self._view_dirty | {e.pad for e in book.entries()}:
+                own = self.pads[pad]
+                full = book.full_windows(pad)
+                view.nodes[pad]["pad"] = (dataclasses.replace(
+                    own, busy=tuple(sorted((*own.busy, *full)))) if full else own)
+            self._view_dirty = {e.pad for e in book.entries()}
         planner = make_planner(self.backend, view, safe)
         self._views[profile] = (book.version, planner)
         return planner
@@ -187,7 +214,60 @@ def direct_need(net: FleetNetwork, profile: DroneProfile, src: str, dst: str,
     return base + profile.stop_soc + t * drain_rate(profile, payload)
 
 
-def backend_leg(net: FleetNetwork, book: Book, profile: DroneProfile, src: str, dst: str,
+def one_stop_leg(net: FleetNetwork, book: Book | None, profile: DroneProfile, src: str,
+                 dst: str, depart: float, soc: float, payload: float, floor: float | None,
+                 drone: str | None) -> Leg | None:
+    """The fastest leg with one charging stop on a free charger, shortest paths either side.
+
+    For a given stop the shortest paths are fastest and cheapest, and charging just what the
+    second part needs lands earliest; so this is the best one-stop leg (the stops tried in
+    order of arrival, the first whose pad is free for the stay). None when none is."""
+    rates = net.rates(profile)
+    d_src, d_dst = net.tree(src)[0], net.tree(dst)[0]
+    drain = drain_rate(profile, payload)
+    v = profile.speed_mps
+    low = profile.reserve if floor is None else floor
+    soc_in = soc - d_src / v * drain - profile.stop_soc
+    need = low + profile.stop_soc + d_dst / v * drain
+    ok = (rates > 0) & np.isfinite(d_src) & np.isfinite(d_dst) & (need <= 1.0)
+    ok &= soc_in >= profile.reserve - TOL
+    ok[net.index[src]] = ok[net.index[dst]] = False
+    cand = np.flatnonzero(ok)
+    if not len(cand):
+        return None
+    r = rates[cand]
+    knee, slow = profile.cv_knee, profile.cv_slow
+
+    def t_empty(x: np.ndarray) -> np.ndarray:
+        x = np.clip(x, 0.0, 1.0)
+        return np.where(x <= knee, x / r, knee / r + (x - knee) / (r * slow))
+
+    charge = np.maximum(t_empty(need[cand]) - t_empty(soc_in[cand]), 0.0)
+    total = (d_src[cand] + d_dst[cand]) / v + profile.stop_s + charge
+    for k in np.argsort(total, kind="stable")[:24]:
+        m = net.ids[int(cand[k])]
+        arrive = depart + float(d_src[cand[k]]) / v + profile.stop_s
+        leave = arrive + float(charge[k])
+        if book is not None and not book.fits(m, arrive, leave, drone):
+            continue
+        if book is None and any(arrive < b1 and b0 < leave for b0, b1 in net.pads[m].busy):
+            continue
+        a_soc = float(soc_in[cand[k]])
+        up = max(float(need[cand[k]]), a_soc)
+        stop = Stop(node=m, arrive_s=arrive, soc_arrive=a_soc, wait_s=0.0,
+                    charge_s=float(charge[k]), depart_s=leave, soc_depart=up)
+        t2 = float(d_dst[cand[k]]) / v
+        req = Request(source=src, destination=dst, payload_kg=payload, soc=soc, depart_s=depart)
+        path = net.path(src, m) + net.path(m, dst)[1:]
+        plan = assemble("one-stop", req, path, (stop,), arrive_s=leave + t2,
+                        flight_s=float(d_src[cand[k]] + d_dst[cand[k]]) / v,
+                        soc_arrive=up - t2 * drain)
+        return Leg(plan=plan, soc=soc, payload_kg=payload, stop_s=profile.stop_s,
+                   stop_soc=profile.stop_soc)
+    return None
+
+
+def backend_leg(net: FleetNetwork, book: Book | None, profile: DroneProfile, src: str, dst: str,
                 depart: float, soc: float, payload: float,
                 deadline: float | None, floor: float | None = None) -> Leg | str:
     """The chosen back-end's leg on the view of the book, or its reason."""
@@ -207,7 +287,7 @@ def backend_leg(net: FleetNetwork, book: Book, profile: DroneProfile, src: str, 
     if got.soc_arrive is None:
         return f"back-end {net.backend!r} gave no arrival SoC"
     for st in got.stops:
-        if not book.fits(st.node, st.arrive_s, st.depart_s):
+        if book is not None and not book.fits(st.node, st.arrive_s, st.depart_s):
             return f"back-end {net.backend!r} stops on full pad {st.node!r}"
     return Leg(plan=got, soc=req.soc, payload_kg=payload, stop_s=profile.stop_s,
                stop_soc=profile.stop_soc)
@@ -216,7 +296,8 @@ def backend_leg(net: FleetNetwork, book: Book, profile: DroneProfile, src: str, 
 def best_leg(net: FleetNetwork, book: Book, profile: DroneProfile, *, src: str, t_land: float,
              soc_land: float, earliest: float, dst: str, payload: float,
              deadline: float | None, can_hold: Callable[[float], bool],
-             use_book: bool = True, floor: float | None = None) -> Leg | str:
+             use_book: bool = True, floor: float | None = None,
+             drone: str | None = None) -> Leg | str:
     """The earliest-landing leg from ``src`` (landed there at ``t_land`` with ``soc_land``),
     lifting off no earlier than ``earliest``: direct now, direct after charging on ``src``
     (when ``can_hold`` the pad until then), or the back-end's with stops."""
@@ -242,8 +323,19 @@ def best_leg(net: FleetNetwork, book: Book, profile: DroneProfile, *, src: str, 
                 options.append(leg)
         else:
             why = f"pad {src!r} is wanted before charging there ends"
-    if np.isfinite(need) and need > 1.0 or not options:
-        view = book if use_book else Book(slots={}, busy={})
+    # One charging stop on the way, lifting off now or after charging to full here.
+    starts = [(earliest, soc0)]
+    if rate is not None and soc0 < 1.0 - 1e-9:
+        t_full = max(earliest, t_land + charge_time(profile, soc_land, 1.0, rate))
+        if can_hold(t_full):
+            starts.append((t_full, soc_at(t_full)))
+    for t_off, soc_off in starts:
+        got1 = one_stop_leg(net, book if use_book else None, profile, src, dst, t_off, soc_off,
+                            payload, floor, drone)
+        if got1 is not None:
+            options.append(got1)
+    if not options:
+        view = book if use_book else None
         # Lift off at once, or after charging on ``src`` to the knee or to full.
         tries = [(earliest, soc0)]
         if rate is not None:
@@ -341,11 +433,11 @@ def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *
             floor = min(need, 1.0 - prof.stop_soc) if np.isfinite(need) else None
         got = best_leg(net, book, prof, src=p_node, t_land=state.t, soc_land=state.soc,
                        earliest=earliest, dst=s_node, payload=0.0, deadline=None,
-                       can_hold=lambda _t: True, use_book=not seed, floor=floor)
+                       can_hold=lambda _t: True, use_book=not seed, floor=floor, drone=did)
         if isinstance(got, str) and floor is not None:
             got = best_leg(net, book, prof, src=p_node, t_land=state.t, soc_land=state.soc,
                            earliest=earliest, dst=s_node, payload=0.0, deadline=None,
-                           can_hold=lambda _t: True, use_book=not seed)
+                           can_hold=lambda _t: True, use_book=not seed, drone=did)
         if isinstance(got, str):
             return f"to the source: {got}"
         # A pad taken (or busy) when it lands: it waits its turn on the pad it stands on.
@@ -366,7 +458,7 @@ def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *
     dl = order.deadline_s
     got2 = best_leg(net, book, prof, src=s_node, t_land=t1, soc_land=soc1,
                     earliest=max(t1, order.ready_s), dst=d_node, payload=order.payload_kg,
-                    deadline=dl, can_hold=hold, use_book=not seed)
+                    deadline=dl, can_hold=hold, use_book=not seed, drone=did)
     if isinstance(got2, str):
         return f"to the destination: {got2}"
     def needs(g: Leg) -> list[tuple[str, float, float]]:
@@ -442,13 +534,23 @@ def commit(book: Book, state: DroneState, ins: Insertion) -> None:
 
 
 def lower_bound(net: FleetNetwork, state: DroneState, order: Order) -> float:
-    """No insertion of ``order`` for ``state`` touches down earlier than this."""
+    """No insertion of ``order`` for ``state`` touches down earlier than this.
+
+    Flying and charging cannot overlap: from its touchdown the drone flies both legs and
+    charges whatever SoC they need beyond what it has, at no more than the fastest rate."""
     prof = state.drone.profile
-    t = state.t
+    t1 = e1 = 0.0
+    landings = 1
     if state.node != order.source:
-        t += net.dist(state.node, order.source) / prof.speed_mps + prof.stop_s
-    t = max(t, order.ready_s)
-    return t + net.dist(order.source, order.destination) / prof.speed_mps + prof.stop_s
+        t1 = net.dist(state.node, order.source) / prof.speed_mps + prof.stop_s
+        e1 = (t1 - prof.stop_s) * drain_rate(prof, 0.0)
+        landings = 2
+    t2 = net.dist(order.source, order.destination) / prof.speed_mps + prof.stop_s
+    e2 = (t2 - prof.stop_s) * drain_rate(prof, order.payload_kg)
+    deficit = e1 + e2 + landings * prof.stop_soc + prof.reserve - state.soc
+    rate = max(net.max_rate, prof.charge_per_s)
+    charge = max(deficit, 0.0) / rate if rate > 0 else (0.0 if deficit <= 0 else np.inf)
+    return max(max(state.t + t1, order.ready_s) + t2, state.t + t1 + t2 + charge)
 
 
 __all__: list[Any] = ["DroneState", "FleetNetwork", "Insertion", "commit", "insertion",

@@ -1,9 +1,10 @@
 """The ``batch`` fleet strategy: assignment rounds solved as an integer program (docs/fleet.md).
 
 Orders are taken in batches of ``BATCH`` by ready time. Each round looks at the earliest-ready
-orders still open in the batch (at most ``WINDOW`` times the number of drones), prices every
-drone-order pair by inserting the order at the end of that drone's schedule against the
-current reservation book (its delivery time: touchdown minus ready), and solves
+orders still open in the batch (at most ``WINDOW`` times the number of drones), prices each
+order with the ``CHOICES`` drones that would deliver it first, by inserting the order at the
+end of that drone's schedule against the current reservation book (its delivery time:
+touchdown minus ready), and solves
 
     minimise   sum c[d, o] x[d, o] - M sum x[d, o]
     subject to sum_o x[d, o] <= 1  (each drone),  sum_d x[d, o] <= 1  (each order),  x binary
@@ -21,12 +22,20 @@ import math
 import numpy as np
 
 from planners.fleet import best_insertion, strategy
-from planners.fleet_legs import DroneState, FleetNetwork, Insertion, commit, insertion
+from planners.fleet_legs import (
+    DroneState,
+    FleetNetwork,
+    Insertion,
+    commit,
+    insertion,
+    lower_bound,
+)
 from planners.fleet_model import Order, Rejection
 from planners.reservations import Book
 
 BATCH = 50
-WINDOW = 1.5
+CHOICES = 4  # drones priced per order: the ones that would deliver it first
+WINDOW = 0.5  # a round looks at half as many orders as there are drones
 
 
 def _assign(cost: np.ndarray) -> list[tuple[int, int]]:
@@ -56,6 +65,23 @@ def _assign(cost: np.ndarray) -> list[tuple[int, int]]:
     return [pairs[k] for k in np.flatnonzero(x.value > 0.5)]
 
 
+def _priced(net: FleetNetwork, book: Book, states: list[DroneState],
+            order: Order) -> list[tuple[int, Insertion]]:
+    """The ``CHOICES`` drones that would deliver ``order`` first, with their insertions
+    (tried by lower bound; a drone whose bound is no earlier than the last of them is not)."""
+    ranked = sorted(range(len(states)), key=lambda d: lower_bound(net, states[d], order))
+    out: list[tuple[int, Insertion]] = []
+    for d in ranked:
+        if len(out) >= CHOICES and lower_bound(net, states[d], order) >= out[-1][1].touchdown_s:
+            break
+        got = insertion(net, book, states[d], order)
+        if isinstance(got, Insertion):
+            out.append((d, got))
+            out.sort(key=lambda p: p[1].touchdown_s)
+            del out[CHOICES:]
+    return out
+
+
 @strategy("batch", "assignment rounds over batches of orders, an integer program (cvxpy, HiGHS)")
 def batch(net: FleetNetwork, book: Book, states: list[DroneState],
           orders: list[Order]) -> list[Rejection]:
@@ -68,12 +94,10 @@ def batch(net: FleetNetwork, book: Book, states: list[DroneState],
             window = open_[:width]
             cost = np.full((len(states), len(window)), np.inf)
             found: dict[tuple[int, int], Insertion] = {}
-            for d, st in enumerate(states):
-                for o, order in enumerate(window):
-                    got = insertion(net, book, st, order)
-                    if isinstance(got, Insertion):
-                        cost[d, o] = got.delivery_s
-                        found[d, o] = got
+            for o, order in enumerate(window):
+                for d, got in _priced(net, book, states, order):
+                    cost[d, o] = got.delivery_s
+                    found[d, o] = got
             for o in range(len(window) - 1, -1, -1):
                 if not np.isfinite(cost[:, o]).any():
                     later.append(window[o])  # the others' moves may free it: once more at the end
