@@ -99,6 +99,18 @@ class FleetNetwork:
                 [r if (r := self.rate(n, profile)) is not None else 0.0 for n in self.ids])
         return got
 
+    def charger_need(self, node: str, profile: DroneProfile) -> float:
+        """The SoC that an empty drone landed on ``node`` needs to fly to the nearest charger
+        and land there with its reserve."""
+        dist = self.tree(node)[0]
+        rates = self.rates(profile)
+        ok = (rates > 0) & np.isfinite(dist)
+        ok[self.index[node]] = False
+        if not ok.any():
+            return 1.0
+        t = float(dist[ok].min()) / profile.speed_mps
+        return profile.reserve + profile.stop_soc + t * drain_rate(profile, 0.0)
+
     def rate(self, node: str, profile: DroneProfile) -> float | None:
         """The charging rate on ``node``'s pad (None: no charger)."""
         pad = self.pads[node]
@@ -378,19 +390,26 @@ def park(net: FleetNetwork, book: Book, state: DroneState, at: str, t_land: floa
     """Where the drone stays after landing on ``at``: there, when it is free for good, else a
     move to the nearest pad that is (flown direct, lifting off at once)."""
     did = state.drone.id
-    if book.free_from(at, t_land, did) and at != exclude:
+    prof = state.drone.profile
+    charger = net.rate(at, prof) is not None
+    stay = book.free_from(at, t_land, did) and at != exclude
+    if stay and charger:
         return None, Landing(at, t_land, FOREVER)
     if not book.fits(at, t_land, t_land, did):
         return f"pad {at!r} is full at {t_land:.1f} s"
-    prof = state.drone.profile
+    # Move on: to a free pad, a charger when this pad has none (so as not to be stranded).
     for k, node in enumerate(net.nearest(at)):
         if k >= 40:
             break
+        if not charger and net.rate(node, prof) is None:
+            continue
         leg = direct_leg(net, prof, at, node, t_land, soc_land, 0.0)
         if leg is None:
             continue
         if book.free_from(node, leg.touchdown_s, did):
             return leg, Landing(node, leg.touchdown_s, FOREVER)
+    if stay:
+        return None, Landing(at, t_land, FOREVER)
     return f"no free pad to move to from {at!r}"
 
 
@@ -456,9 +475,16 @@ def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *
     own = p_node == s_node
     hold = (lambda _t: True) if own else (lambda t: book.fits(s_node, t1, t, did))
     dl = order.deadline_s
+    floor2 = None
+    if net.rate(d_node, prof) is None:  # no charger there: keep enough to reach one after
+        floor2 = min(net.charger_need(d_node, prof), 1.0 - prof.stop_soc)
     got2 = best_leg(net, book, prof, src=s_node, t_land=t1, soc_land=soc1,
                     earliest=max(t1, order.ready_s), dst=d_node, payload=order.payload_kg,
-                    deadline=dl, can_hold=hold, use_book=not seed, drone=did)
+                    deadline=dl, can_hold=hold, use_book=not seed, drone=did, floor=floor2)
+    if isinstance(got2, str) and floor2 is not None:
+        got2 = best_leg(net, book, prof, src=s_node, t_land=t1, soc_land=soc1,
+                        earliest=max(t1, order.ready_s), dst=d_node, payload=order.payload_kg,
+                        deadline=dl, can_hold=hold, use_book=not seed, drone=did)
     if isinstance(got2, str):
         return f"to the destination: {got2}"
     def needs(g: Leg) -> list[tuple[str, float, float]]:
