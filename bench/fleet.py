@@ -86,7 +86,7 @@ def main() -> None:
                         rejected=rejected, order_lines=count)
         s = summarise(fp, slots)
         bad = check(fp.to_json(), graph, checker_drones, lines)
-        mean = "-" if s.mean_delivery_s is None else f"{s.mean_delivery_s:.1f}"
+        mean = "-" if s.mean_delivery_s is None else f"{s.mean_delivery_s:.2f}"
         p95 = "-" if s.p95_delivery_s is None else f"{s.p95_delivery_s:.1f}"
         print(f"{name:<8} {s.delivered:>5}/{s.orders:<3} {mean:>7} {p95:>7} "
               f"{s.makespan_s:>10.1f} {s.pad_utilisation:>7.1%} {s.ms_per_order:>8.1f} "

@@ -55,7 +55,8 @@ class FleetNetwork:
         n = len(self.ids)
         self.csr = csr_matrix((vals, (rows, cols)), shape=(n, n))
         self._sp: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self.pads: dict[str, Pad] = {str(v): d.get("pad") or Pad() for v, d in graph.nodes(data=True)}
+        self.pads: dict[str, Pad] = {str(v): d.get("pad") or Pad()
+                                     for v, d in graph.nodes(data=True)}
         self._views: dict[DroneProfile, tuple[int, Planner]] = {}
         self._view: nx.Graph | None = None
         self._bare: dict[DroneProfile, Planner] = {}
@@ -291,7 +292,8 @@ def backend_leg(net: FleetNetwork, book: Book | None, profile: DroneProfile, src
     if soc < safe_reserve - TOL:
         return f"SoC {soc:.3f} at {src!r} is too low to fly on and land"
     dl = None if deadline is None else max(deadline - profile.stop_s, depart)
-    req = Request(source=src, destination=dst, payload_kg=payload, soc=min(max(soc, safe_reserve), 1.0),
+    req = Request(source=src, destination=dst, payload_kg=payload,
+                  soc=min(max(soc, safe_reserve), 1.0),
                   depart_s=depart, deadline_s=dl)
     got = net.planner(profile, book).plan(req)
     if not isinstance(got, Plan):
@@ -532,7 +534,7 @@ def _wait_turn(book: Book, did: str, leg: Leg,
         clash = next(((p, a, b) for p, a, b in stays if not book.fits(p, a, b, did)), None)
         if clash is None:
             return g
-        pad, a, b = clash
+        pad, a, _b = clash
         ends = [e.t1 for e in book.on(pad) if e.drone != did and e.t1 > a]
         ends += [w1 for _w0, w1 in book.busy.get(pad, ()) if w1 > a]
         step = min(ends, default=FOREVER) - a

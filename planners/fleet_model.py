@@ -185,7 +185,8 @@ def read_fleet(path: str | Path, nodes: Container[str], default: DroneProfile) -
     try:
         raw = tomllib.loads(text) if p.suffix.lower() == ".toml" else json.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        msg = f"{p}: not a valid {'TOML' if p.suffix.lower() == '.toml' else 'JSON'} fleet file ({exc})"
+        kind = "TOML" if p.suffix.lower() == ".toml" else "JSON"
+        msg = f"{p}: not a valid {kind} fleet file ({exc})"
         raise FleetError(msg) from exc
     return parse_fleet(raw, nodes, default, source=str(p))
 

@@ -34,7 +34,7 @@ from planners.fleet_model import Order, Rejection
 from planners.reservations import Book
 
 BATCH = 50
-CHOICES = 4  # drones priced per order: the ones that would deliver it first
+CHOICES = 8  # drones priced per order: the ones that would deliver it first
 WINDOW = 0.5  # a round looks at half as many orders as there are drones
 
 
@@ -95,22 +95,41 @@ def batch(net: FleetNetwork, book: Book, states: list[DroneState],
             cost = np.full((len(states), len(window)), np.inf)
             found: dict[tuple[int, int], Insertion] = {}
             for o, order in enumerate(window):
-                for d, got in _priced(net, book, states, order):
-                    cost[d, o] = got.delivery_s
-                    found[d, o] = got
-            for o in range(len(window) - 1, -1, -1):
-                if not np.isfinite(cost[:, o]).any():
-                    later.append(window[o])  # the others' moves may free it: once more at the end
-                    open_.remove(window[o])
+                for d, ins in _priced(net, book, states, order):
+                    cost[d, o] = ins.delivery_s
+                    found[d, o] = ins
+            stuck = [window[o] for o in range(len(window)) if not np.isfinite(cost[:, o]).any()]
+            for order in stuck:
+                open_.remove(order)
             chosen = sorted(_assign(cost), key=lambda p: (window[p[1]].ready_s, window[p[1]].line))
             priced = book.version
             for d, o in chosen:
                 st, order = states[d], window[o]
-                # The first pair goes in as priced; the book has changed for the others.
-                got = found[d, o] if book.version == priced else insertion(net, book, st, order)
+                # The first pair goes in as priced; the book has changed for the others, so
+                # they are priced again, and given to the best drone now if that drone is late.
+                got: Insertion | tuple[DroneState, Insertion] | str = found[d, o]
+                if book.version != priced:
+                    again = insertion(net, book, st, order)
+                    if isinstance(again, str) or again.touchdown_s > found[d, o].touchdown_s + 1.0:
+                        got = best_insertion(net, book, states, order)
+                        if (isinstance(again, Insertion) and not isinstance(got, str)
+                                and again.touchdown_s <= got[1].touchdown_s):
+                            got = again
+                    else:
+                        got = again
                 if isinstance(got, Insertion):
                     commit(book, st, got)
                     open_.remove(order)
+                elif not isinstance(got, str):
+                    commit(book, *got)
+                    open_.remove(order)
+            # Orders that no drone could serve this round: once more now, then after the batch.
+            for order in stuck:
+                best = best_insertion(net, book, states, order)
+                if isinstance(best, str):
+                    later.append(order)
+                else:
+                    commit(book, *best)
         for order in sorted(later, key=lambda o: (o.ready_s, o.line)):
             best = best_insertion(net, book, states, order)
             if isinstance(best, str):

@@ -125,14 +125,14 @@ def check(plan: dict[str, Any], graph: Any, drones: list[dict[str, Any]],
         p = profs[did]
         legs = sorted(per_drone.get(did, []), key=lambda x: x[1]["depart_s"])
         node, t_land, soc_land = d["start"], float(d.get("ready_s", 0.0)), float(d.get("soc", 1.0))
-        for oid, leg, _k, _n in legs:
+        for _oid, leg, _k, _n in legs:
             where = f"{did} leg {leg['source']}->{leg['destination']} at {leg['depart_s']:.1f}"
             if leg["source"] != node:
                 bad.append(f"{where}: departs {leg['source']!r}, drone is at {node!r}")
             if leg["depart_s"] < t_land - TOL:
                 bad.append(f"{where}: lifts off at {leg['depart_s']} before touchdown {t_land}")
-            pad = pads.get(node)
-            rate = None if pad is None or not pad.charger else (pad.rate or p.rate)
+            here = pads.get(node)
+            rate = None if here is None or not here.charger else (here.rate or p.rate)
             top = _charged(p, rate, soc_land, leg["depart_s"] - t_land)
             if leg["soc"] > top + TOL:
                 bad.append(f"{where}: lifts off with SoC {leg['soc']:.6f}, at most {top:.6f}")
@@ -196,14 +196,16 @@ def check(plan: dict[str, Any], graph: Any, drones: list[dict[str, Any]],
         bad.append(f"metrics.orders {m['orders']} != {lines} order lines")
     if m["delivered"] != len(served):
         bad.append(f"metrics.delivered {m['delivered']} != {len(served)} assigned orders")
-    times = [_touchdown(a["legs"][-1], profs[a["drone"]]) - float(orders[a["order"]].get("ready_s", 0))
+    times = [_touchdown(a["legs"][-1], profs[a["drone"]])
+             - float(orders[a["order"]].get("ready_s", 0))
              for a in plan["assignments"] if a["order"] is not None and a["order"] in orders]
     if times:
         mean = sum(times) / len(times)
         if m["mean_delivery_s"] is None or not _close(m["mean_delivery_s"], mean):
             bad.append(f"metrics.mean_delivery_s {m['mean_delivery_s']} != {mean}")
     if not _close(makespan, max(touchdowns, default=0.0)):
-        bad.append(f"metrics.makespan_s {makespan} != last touchdown {max(touchdowns, default=0.0)}")
+        last = max(touchdowns, default=0.0)
+        bad.append(f"metrics.makespan_s {makespan} != last touchdown {last}")
     return bad
 
 
@@ -237,7 +239,8 @@ def _order_legs(oid: str, legs: list[dict[str, Any]], order: dict[str, Any] | No
         bad.append(f"order {oid}: {len(legs)} legs")
     ready = float(order.get("ready_s", 0.0))
     if loaded["depart_s"] < ready - TOL:
-        bad.append(f"order {oid}: loaded leg lifts off at {loaded['depart_s']} before ready {ready}")
+        bad.append(f"order {oid}: loaded leg lifts off at {loaded['depart_s']} before ready "
+                   f"{ready}")
     dl = order.get("deadline_s")
     if dl is not None and _touchdown(loaded, p) > float(dl) + TOL:
         bad.append(f"order {oid}: touchdown {_touchdown(loaded, p)} after deadline {dl}")

@@ -72,7 +72,8 @@ def fleet_of(nodes: list[str], n: int, seed: int) -> dict[str, Any]:
 def synth_map(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, list[str]]:
     """A seeded 60-building city; three pads charge at their own rate, one is busy a while."""
     raw = synth_geojson(60, seed=7)
-    ids = [f["properties"]["id"] for f in raw["features"] if f["properties"].get("kind") != "no-fly"]
+    ids = [f["properties"]["id"] for f in raw["features"]
+           if f["properties"].get("kind") != "no-fly"]
     for f in raw["features"]:
         if f["properties"].get("id") in ids[:3]:
             f["properties"]["pad"] = {"charge_per_s": 0.02}
@@ -148,7 +149,8 @@ def test_sydney_each_strategy(tmp_path: Path, capsys: pytest.CaptureFixture[str]
 
 def _slots_map(tmp_path: Path, slots: int) -> tuple[str, list[str]]:
     raw = synth_geojson(30, seed=2)
-    ids = [f["properties"]["id"] for f in raw["features"] if f["properties"].get("kind") != "no-fly"]
+    ids = [f["properties"]["id"] for f in raw["features"]
+           if f["properties"].get("kind") != "no-fly"]
     for f in raw["features"]:
         if f["properties"].get("id") == ids[0]:
             f["properties"]["pad"] = {"slots": slots}
@@ -158,7 +160,8 @@ def _slots_map(tmp_path: Path, slots: int) -> tuple[str, list[str]]:
 
 
 def _max_occupancy(plan: dict[str, Any], pad: str) -> int:
-    ivs = [(r["t0"], r["t1"]) for r in plan["reservations"] if r["pad"] == pad and r["t1"] > r["t0"]]
+    ivs = [(r["t0"], r["t1"]) for r in plan["reservations"]
+           if r["pad"] == pad and r["t1"] > r["t0"]]
     return max((sum(1 for a, b in ivs if a <= t < b) for t, _ in ivs), default=0)
 
 
