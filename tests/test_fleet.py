@@ -3,6 +3,7 @@ checker of tests/fleet_checker.py (written from the fleet rules, not from the pl
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import random
 import subprocess
@@ -14,7 +15,7 @@ import pytest
 
 from gcs.cli import main
 from maps import build_network, load_map, synth_geojson
-from planners.energy import DEFAULT_PROFILE, load_profile
+from planners.energy import DEFAULT_PROFILE, load_profile, profile_from_dict
 from tests.fleet_checker import check
 
 STRATEGIES = ("greedy", "batch", "seed")
@@ -44,21 +45,30 @@ def run_plan(tmp_path: Path, capsys: pytest.CaptureFixture[str], map_name: str,
     plan = json.loads(out)
     city = load_map(map_name)
     default = load_profile(drone or city.drone or DEFAULT_PROFILE)
-    drones = [{**d, "profile": load_profile(d["drone"]) if "drone" in d else default}
-              for d in fleet["drones"]]
+    drones = [{**d, "profile": _profile(d.get("drone"), default)} for d in fleet["drones"]]
     graph = _graph(map_name, max(d["profile"].width_m for d in drones))
     return plan, check(plan, graph, drones, lines)
 
 
+def _profile(spec: Any, default: Any) -> Any:
+    if spec is None:
+        return default
+    return profile_from_dict(spec) if isinstance(spec, dict) else load_profile(spec)
+
+
 def random_orders(nodes: list[str], n: int, seed: int, *, horizon: float,
                   payload: float = 3.0) -> list[str]:
+    """Seeded orders; every fourth has a deadline ten minutes after it is ready."""
     rng = random.Random(seed)
     out = []
     for k in range(n):
         a, b = rng.sample(nodes, 2)
-        out.append(json.dumps({"id": f"o{k}", "source": a, "destination": b,
-                               "payload_kg": round(rng.uniform(0, payload), 2),
-                               "ready_s": round(rng.uniform(0, horizon), 1)}))
+        order: dict[str, Any] = {"id": f"o{k}", "source": a, "destination": b,
+                                 "payload_kg": round(rng.uniform(0, payload), 2),
+                                 "ready_s": round(rng.uniform(0, horizon), 1)}
+        if k % 4 == 3:
+            order["deadline_s"] = order["ready_s"] + 600.0
+        out.append(json.dumps(order))
     return out
 
 
@@ -145,6 +155,28 @@ def test_sydney_each_strategy(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     # Some leg needs a charging stop or a busy pad is avoided: the back-end is exercised.
     planners = {leg["planner"] for a in plan["assignments"] for leg in a["legs"]}
     assert "direct" in planners
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_short_range_drones_stop_to_charge(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], synth_map: tuple[str, list[str]],
+        strategy: str) -> None:
+    """Drones with an eighth of cbd-demo's range, given as profile objects in the fleet file:
+    legs with one charging stop, and legs that the back-end plans (more than one stop)."""
+    path, ids = synth_map
+    prof = dataclasses.asdict(load_profile("cbd-demo"))
+    prof.update(name="short", drain_per_s=prof["drain_per_s"] * 8)
+    fleet = fleet_of(ids, 4, seed=1)
+    for d in fleet["drones"]:
+        d["drone"] = prof
+    lines = random_orders(ids, 20, seed=2, horizon=600.0)
+    plan, bad = run_plan(tmp_path, capsys, path, fleet, lines, strategy=strategy)
+    assert bad == []
+    assert plan["metrics"]["delivered"] >= 15
+    made = {leg["planner"] for a in plan["assignments"] for leg in a["legs"]}
+    assert {"one-stop", "mixed"} <= made
+    stops = [s for a in plan["assignments"] for leg in a["legs"] for s in leg["stops"]]
+    assert any(s["charge_s"] > 0 for s in stops)
 
 
 def _slots_map(tmp_path: Path, slots: int) -> tuple[str, list[str]]:
