@@ -28,6 +28,7 @@ from planners.fleet_legs import (
     commit,
     insertion,
     lower_bound,
+    move_away,
 )
 from planners.fleet_model import (
     Assignment,
@@ -92,22 +93,47 @@ def plan_fleet(
     slots = {p: pad.slots for p, pad in net.pads.items()}
     busy = {p: tuple(pad.busy) for p, pad in net.pads.items() if pad.busy}
     book = Book(slots=slots, busy=busy)
-    states = _start(book, drones)
+    states = _start(net, book, drones)
     out = known[strategy].run(net, book, states, sorted(orders, key=lambda o: (o.ready_s, o.line)))
     ms = (time.perf_counter() - t0) * 1e3
     count = order_lines if order_lines is not None else len(orders) + len(rejected)
     return _result(strategy, book, states, [*rejected, *out], count, ms, orders)
 
 
-def _start(book: Book, drones: Sequence[Drone]) -> list[DroneState]:
+def _start(net: FleetNetwork, book: Book, drones: Sequence[Drone]) -> list[DroneState]:
+    """Every drone standing on its start; one whose pad turns busy later moves off it first."""
     states = []
     for d in drones:
-        if not book.free_from(d.start, d.ready_s):
-            msg = f"drone {d.id!r}: start pad {d.start!r} is full or busy from {d.ready_s:g} s"
+        if not book.fits(d.start, d.ready_s, d.ready_s):
+            msg = f"drone {d.id!r}: start pad {d.start!r} is full or busy at {d.ready_s:g} s"
             raise FleetError(msg)
         tail = book.add(d.start, d.id, d.ready_s, FOREVER)
         states.append(DroneState(drone=d, node=d.start, t=d.ready_s, soc=d.soc, tail=tail))
+    for st in states:
+        if not book.free_from(st.node, st.t, st.drone.id):
+            book.cut(st.tail, st.t)  # it may not stay: priced as if gone, then moved
+            move = move_away(net, book, st, set())
+            if move is None or not book.fits(st.node, st.t, move.lift_off, st.drone.id):
+                msg = (f"drone {st.drone.id!r}: start pad {st.node!r} is busy later and the "
+                       "drone cannot move off it in time")
+                raise FleetError(msg)
+            book.cut(st.tail, FOREVER)
+            commit(book, st, move)
     return states
+
+
+def evict(net: FleetNetwork, book: Book, states: list[DroneState], order: Order) -> bool:
+    """Move the idle drones standing on ``order``'s source or destination off it, so that
+    another may land there (a drone stays put after its last flight, holding its slot).
+    True when one moved."""
+    moved = False
+    for st in states:
+        if st.node in (order.source, order.destination):
+            ins = move_away(net, book, st, {order.source, order.destination})
+            if ins is not None:
+                commit(book, st, ins)
+                moved = True
+    return moved
 
 
 def _result(name: str, book: Book, states: list[DroneState], rejected: list[Rejection],
@@ -161,6 +187,8 @@ def greedy(net: FleetNetwork, book: Book, states: list[DroneState],
     out: list[Rejection] = []
     for order in orders:
         got = best_insertion(net, book, states, order)
+        if isinstance(got, str) and evict(net, book, states, order):
+            got = best_insertion(net, book, states, order)
         if isinstance(got, str):
             out.append(Rejection(order.id, got, order.line))
         else:
@@ -173,17 +201,26 @@ def seed(net: FleetNetwork, book: Book, states: list[DroneState],
          orders: list[Order]) -> list[Rejection]:
     out: list[Rejection] = []
     for order in orders:
-        why: list[str] = []
-        for st in sorted(states, key=lambda s: (s.t, s.drone.id)):
-            got = insertion(net, book, st, order, seed=True)
-            if isinstance(got, Insertion):
-                commit(book, st, got)
-                break
-            why.append(f"{st.drone.id}: {got}")
-        else:
-            out.append(Rejection(order.id, "no drone can serve it (" + "; ".join(why[:2]) + ")",
-                                 order.line))
+        why = _seed_one(net, book, states, order)
+        if why is not None and evict(net, book, states, order):
+            why = _seed_one(net, book, states, order)
+        if why is not None:
+            out.append(Rejection(order.id, f"no drone can serve it ({why})", order.line))
     return out
+
+
+def _seed_one(net: FleetNetwork, book: Book, states: list[DroneState],
+              order: Order) -> str | None:
+    """Give ``order`` to the first drone free that can serve it (None), else the reasons of
+    the first two drones."""
+    why: list[str] = []
+    for st in sorted(states, key=lambda s: (s.t, s.drone.id)):
+        got = insertion(net, book, st, order, seed=True)
+        if isinstance(got, Insertion):
+            commit(book, st, got)
+            return None
+        why.append(f"{st.drone.id}: {got}")
+    return "; ".join(why[:2])
 
 
 @dataclass(frozen=True, slots=True)

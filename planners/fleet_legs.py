@@ -544,6 +544,30 @@ def _wait_turn(book: Book, did: str, leg: Leg,
     return "waited its turn 50 times"
 
 
+def move_away(net: FleetNetwork, book: Book, state: DroneState,
+              avoid: set[str]) -> Insertion | None:
+    """A move of an idle drone off the pad it stands on, to the nearest pad where it may stay
+    (none of ``avoid``): at once, or after charging to full there. None when it cannot."""
+    prof = state.drone.profile
+    rate = net.rate(state.node, prof)
+    offs = [(state.t, state.soc)]
+    if rate is not None and state.soc < 1.0:
+        offs.append((state.t + charge_time(prof, state.soc, 1.0, rate), 1.0))
+    for t_off, soc in offs:
+        for k, node in enumerate(net.nearest(state.node)):
+            if k >= 40:
+                break
+            if node in avoid:
+                continue
+            leg = direct_leg(net, prof, state.node, node, t_off, soc, 0.0)
+            if leg is not None and book.free_from(node, leg.touchdown_s, state.drone.id):
+                return Insertion(drone=state.drone.id, order=None, legs=(), move=leg,
+                                 lift_off=t_off, landings=(),
+                                 end=Landing(node, leg.touchdown_s, FOREVER),
+                                 end_soc=leg.soc_landed)
+    return None
+
+
 def commit(book: Book, state: DroneState, ins: Insertion) -> None:
     """Write ``ins`` into the book and move ``state`` to its end."""
     did = state.drone.id
@@ -555,7 +579,8 @@ def commit(book: Book, state: DroneState, ins: Insertion) -> None:
         book.add(ln.pad, did, ln.t0, ln.t1)
     state.tail = book.add(ins.end.pad, did, ins.end.t0, FOREVER)
     oid = None if ins.order is None else ins.order.id
-    state.assignments.append((oid, ins.legs))
+    if ins.legs:
+        state.assignments.append((oid, ins.legs))
     if ins.move is not None:
         state.assignments.append((None, (ins.move,)))
     state.node, state.t, state.soc = ins.end.pad, ins.end.t0, ins.end_soc

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from planners.fleet import best_insertion, strategy
+from planners.fleet import best_insertion, evict, strategy
 from planners.fleet_legs import (
     DroneState,
     FleetNetwork,
@@ -126,12 +126,16 @@ def batch(net: FleetNetwork, book: Book, states: list[DroneState],
             # Orders that no drone could serve this round: once more now, then after the batch.
             for order in stuck:
                 best = best_insertion(net, book, states, order)
+                if isinstance(best, str) and evict(net, book, states, order):
+                    best = best_insertion(net, book, states, order)
                 if isinstance(best, str):
                     later.append(order)
                 else:
                     commit(book, *best)
         for order in sorted(later, key=lambda o: (o.ready_s, o.line)):
             best = best_insertion(net, book, states, order)
+            if isinstance(best, str) and evict(net, book, states, order):
+                best = best_insertion(net, book, states, order)
             if isinstance(best, str):
                 out.append(Rejection(order.id, best, order.line))
             else:
