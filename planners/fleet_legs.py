@@ -389,8 +389,8 @@ def stop_landings(leg: Leg) -> list[Landing]:
 
 def park(net: FleetNetwork, book: Book, state: DroneState, at: str, t_land: float,
          soc_land: float, exclude: str | None) -> tuple[Leg | None, Landing] | str:
-    """Where the drone stays after landing on ``at``: there, when it is free for good, else a
-    move to the nearest pad that is (flown direct, lifting off at once)."""
+    """Where the drone stays after landing on ``at``: there, when it is free for good and has
+    a charger, else a move to the nearest pad that is free for good (flown direct)."""
     did = state.drone.id
     prof = state.drone.profile
     charger = net.rate(at, prof) is not None
@@ -399,17 +399,23 @@ def park(net: FleetNetwork, book: Book, state: DroneState, at: str, t_land: floa
         return None, Landing(at, t_land, FOREVER)
     if not book.fits(at, t_land, t_land, did):
         return f"pad {at!r} is full at {t_land:.1f} s"
-    # Move on: to a free pad, a charger when this pad has none (so as not to be stranded).
-    for k, node in enumerate(net.nearest(at)):
-        if k >= 40:
-            break
-        if not charger and net.rate(node, prof) is None:
-            continue
-        leg = direct_leg(net, prof, at, node, t_land, soc_land, 0.0)
-        if leg is None:
-            continue
-        if book.free_from(node, leg.touchdown_s, did):
-            return leg, Landing(node, leg.touchdown_s, FOREVER)
+    # Move on: to a free charger (a pad without one could strand it);
+    # at once, or after charging to full here while the pad is free that long.
+    offs = [(t_land, soc_land)]
+    rate = net.rate(at, prof)
+    if rate is not None and soc_land < 1.0:
+        t_full = t_land + charge_time(prof, soc_land, 1.0, rate)
+        if book.fits(at, t_land, t_full, did):
+            offs.append((t_full, 1.0))
+    for t_off, soc in offs:
+        for k, node in enumerate(net.nearest(at)):
+            if k >= 40:
+                break
+            if net.rate(node, prof) is None:
+                continue
+            leg = direct_leg(net, prof, at, node, t_off, soc, 0.0)
+            if leg is not None and book.free_from(node, leg.touchdown_s, did):
+                return leg, Landing(node, leg.touchdown_s, FOREVER)
     if stay:
         return None, Landing(at, t_land, FOREVER)
     return f"no free pad to move to from {at!r}"
@@ -479,14 +485,11 @@ def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *
     dl = order.deadline_s
     floor2 = None
     if net.rate(d_node, prof) is None:  # no charger there: keep enough to reach one after
+        # (never strand a drone: an order that cannot keep it is better refused)
         floor2 = min(net.charger_need(d_node, prof), 1.0 - prof.stop_soc)
     got2 = best_leg(net, book, prof, src=s_node, t_land=t1, soc_land=soc1,
                     earliest=max(t1, order.ready_s), dst=d_node, payload=order.payload_kg,
                     deadline=dl, can_hold=hold, use_book=not seed, drone=did, floor=floor2)
-    if isinstance(got2, str) and floor2 is not None:
-        got2 = best_leg(net, book, prof, src=s_node, t_land=t1, soc_land=soc1,
-                        earliest=max(t1, order.ready_s), dst=d_node, payload=order.payload_kg,
-                        deadline=dl, can_hold=hold, use_book=not seed, drone=did)
     if isinstance(got2, str):
         return f"to the destination: {got2}"
     def needs(g: Leg) -> list[tuple[str, float, float]]:
@@ -513,7 +516,7 @@ def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *
     move, end = parked
     end_soc = got2.soc_landed
     if move is not None:
-        landings.append(Landing(d_node, td, td))
+        landings.append(Landing(d_node, td, move.depart_s))
         landings += stop_landings(move)
         end_soc = move.soc_landed
     for ln in landings:
@@ -546,8 +549,8 @@ def _wait_turn(book: Book, did: str, leg: Leg,
 
 def move_away(net: FleetNetwork, book: Book, state: DroneState,
               avoid: set[str]) -> Insertion | None:
-    """A move of an idle drone off the pad it stands on, to the nearest pad where it may stay
-    (none of ``avoid``): at once, or after charging to full there. None when it cannot."""
+    """A move of an idle drone off the pad it stands on, to the nearest charger where it may
+    stay (none of ``avoid``): at once, or after charging to full there. None when it cannot."""
     prof = state.drone.profile
     rate = net.rate(state.node, prof)
     offs = [(state.t, state.soc)]
@@ -557,8 +560,8 @@ def move_away(net: FleetNetwork, book: Book, state: DroneState,
         for k, node in enumerate(net.nearest(state.node)):
             if k >= 40:
                 break
-            if node in avoid:
-                continue
+            if node in avoid or net.rate(node, prof) is None:
+                continue  # a charger, so as not to be stranded
             leg = direct_leg(net, prof, state.node, node, t_off, soc, 0.0)
             if leg is not None and book.free_from(node, leg.touchdown_s, state.drone.id):
                 return Insertion(drone=state.drone.id, order=None, legs=(), move=leg,
