@@ -3,7 +3,9 @@
 ``plan_fleet(graph, drones, orders, strategy=..., planner=...)`` runs a registered strategy
 and returns a ``FleetPlan``. Every strategy inserts orders one at a time at the end of a
 drone's schedule (``planners.fleet_legs.insertion``) against one reservation book, so no
-strategy can double-book a pad; they differ in which drone gets which order:
+strategy can double-book a pad; an order that no drone can serve because idle drones stand on
+its pads has them moved off (``evict``) and is tried again. They differ in which drone gets
+which order:
 
 - ``greedy``: each order by ready time to the drone that touches down at its destination first;
 - ``batch``: orders in batches; each round assigns at most one order per drone by an integer
