@@ -160,7 +160,8 @@ class FleetPlan:
             "rejected": [r.to_json() for r in self.rejected],
             "reservations": [r.to_json() for r in self.reservations],
             "metrics": {"orders": self.orders, "delivered": self.delivered,
-                        "mean_delivery_s": self.mean_delivery_s, "makespan_s": self.makespan_s},
+                        "mean_delivery_s": self.mean_delivery_s or 0.0,  # 0 when none is
+                        "makespan_s": self.makespan_s},
         }
 
 

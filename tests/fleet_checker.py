@@ -199,10 +199,9 @@ def check(plan: dict[str, Any], graph: Any, drones: list[dict[str, Any]],
     times = [_touchdown(a["legs"][-1], profs[a["drone"]])
              - float(orders[a["order"]].get("ready_s", 0))
              for a in plan["assignments"] if a["order"] is not None and a["order"] in orders]
-    if times:
-        mean = sum(times) / len(times)
-        if m["mean_delivery_s"] is None or not _close(m["mean_delivery_s"], mean):
-            bad.append(f"metrics.mean_delivery_s {m['mean_delivery_s']} != {mean}")
+    mean = sum(times) / len(times) if times else 0.0
+    if not isinstance(m["mean_delivery_s"], int | float) or not _close(m["mean_delivery_s"], mean):
+        bad.append(f"metrics.mean_delivery_s {m['mean_delivery_s']} != {mean}")
     if not _close(makespan, max(touchdowns, default=0.0)):
         last = max(touchdowns, default=0.0)
         bad.append(f"metrics.makespan_s {makespan} != last touchdown {last}")

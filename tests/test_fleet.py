@@ -372,3 +372,31 @@ def test_the_checker_catches_broken_plans(tmp_path: Path, capsys: pytest.Capture
 
     for edit in (early, drop, crowd, lose, soc):
         assert broken(edit), edit.__name__
+
+
+def test_nothing_deliverable(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Every order rejected: zero delivered, mean 0, makespan 0, each drone reserved on its
+    start from its ready time."""
+    fleet = {"drones": [{"id": "d1", "start": "A", "ready_s": 5.0}]}
+    lines = ['{"id":"x","source":"B","destination":"C","deadline_s":1}', "[1, 2]"]
+    plan, bad = run_plan(tmp_path, capsys, "testbed", fleet, lines, drone="tello-edu")
+    assert bad == []
+    assert plan["assignments"] == []
+    assert plan["metrics"] == {"orders": 2, "delivered": 0, "mean_delivery_s": 0.0,
+                               "makespan_s": 0.0}
+    assert plan["reservations"] == [{"pad": "A", "drone": "d1", "t0": 5.0, "t1": 5.0}]
+
+
+def test_late_ready_drone_and_future_order(tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """A drone ready at 300 s lifts off no earlier; an order ready at 900 s lifts off then."""
+    fleet = {"drones": [{"id": "d1", "start": "A", "ready_s": 300.0, "soc": 0.6}]}
+    lines = ['{"id":"a","source":"B","destination":"G","payload_kg":0.02}',
+             '{"id":"b","source":"E","destination":"A","ready_s":900}']
+    plan, bad = run_plan(tmp_path, capsys, "testbed", fleet, lines, drone="tello-edu")
+    assert bad == []
+    legs = [leg for a in plan["assignments"] for leg in a["legs"]]
+    assert min(leg["depart_s"] for leg in legs) >= 300.0
+    loaded_b = next(a for a in plan["assignments"] if a["order"] == "b")["legs"][-1]
+    assert loaded_b["depart_s"] >= 900.0
+    assert plan["metrics"]["delivered"] == 2
