@@ -28,7 +28,8 @@ def _graph(map_name: str, width: float) -> Any:
 
 def run_plan(tmp_path: Path, capsys: pytest.CaptureFixture[str], map_name: str,
              fleet: dict[str, Any], lines: list[str], *, strategy: str = "greedy",
-             drone: str | None = None) -> tuple[dict[str, Any], list[str]]:
+             drone: str | None = None,
+             planner: str | None = None) -> tuple[dict[str, Any], list[str]]:
     """Plan with the CLI; return the plan JSON and the checker's violations."""
     fpath = tmp_path / "fleet.json"
     fpath.write_text(json.dumps(fleet))
@@ -38,6 +39,8 @@ def run_plan(tmp_path: Path, capsys: pytest.CaptureFixture[str], map_name: str,
             "--strategy", strategy, "--json"]
     if drone:
         argv += ["--drone", drone]
+    if planner:
+        argv += ["--planner", planner]
     capsys.readouterr()
     code = main(argv)
     out, err = capsys.readouterr()
@@ -157,10 +160,11 @@ def test_sydney_each_strategy(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert "direct" in planners
 
 
-@pytest.mark.parametrize("strategy", STRATEGIES)
+@pytest.mark.parametrize(("strategy", "planner"), [
+    ("greedy", "mixed"), ("batch", "mixed"), ("seed", "mixed"), ("greedy", "exact")])
 def test_short_range_drones_stop_to_charge(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], synth_map: tuple[str, list[str]],
-        strategy: str) -> None:
+        strategy: str, planner: str) -> None:
     """Drones with an eighth of cbd-demo's range, given as profile objects in the fleet file:
     legs with one charging stop, and legs that the back-end plans (more than one stop)."""
     path, ids = synth_map
@@ -170,11 +174,12 @@ def test_short_range_drones_stop_to_charge(
     for d in fleet["drones"]:
         d["drone"] = prof
     lines = random_orders(ids, 20, seed=2, horizon=600.0)
-    plan, bad = run_plan(tmp_path, capsys, path, fleet, lines, strategy=strategy)
+    plan, bad = run_plan(tmp_path, capsys, path, fleet, lines, strategy=strategy,
+                         planner=planner)
     assert bad == []
     assert plan["metrics"]["delivered"] >= 15
     made = {leg["planner"] for a in plan["assignments"] for leg in a["legs"]}
-    assert {"one-stop", "mixed"} <= made
+    assert {"one-stop", planner} <= made
     stops = [s for a in plan["assignments"] for leg in a["legs"] for s in leg["stops"]]
     assert any(s["charge_s"] > 0 for s in stops)
 
@@ -400,3 +405,16 @@ def test_late_ready_drone_and_future_order(tmp_path: Path,
     loaded_b = next(a for a in plan["assignments"] if a["order"] == "b")["legs"][-1]
     assert loaded_b["depart_s"] >= 900.0
     assert plan["metrics"]["delivered"] == 2
+
+
+@pytest.mark.parametrize(("option", "value"), [("--strategy", "fastest"), ("--planner", "nope")])
+def test_unknown_strategy_or_planner_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                             option: str, value: str) -> None:
+    fpath = tmp_path / "fleet.json"
+    fpath.write_text('{"drones": [{"id": "d1", "start": "A"}]}')
+    (tmp_path / "o.jsonl").write_text('{"id":"o1","source":"A","destination":"B"}\n')
+    code = main(["fleet", "plan", "--map", "testbed", "--fleet", str(fpath), "--orders",
+                 str(tmp_path / "o.jsonl"), option, value])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert value in err and len(err.strip().splitlines()) == 1
