@@ -125,8 +125,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"fleet strategies: {len(loaded[1])} drones, {rows[0].orders} orders, served "
-                    "= delivered (times in s)")
+    t = Table(title=f"fleet strategies: {len(loaded[1])} drones, {rows[0].orders} orders "
+                    "(served: delivered; times in s)")
     for col in ("strategy", "served", "mean s", "p95 s", "makespan", "pad use",
                 "plan ms", "ms/ord"):
         t.add_column(col, justify="left" if col == "strategy" else "right")
