@@ -1,7 +1,7 @@
 """``skyway plan`` and ``skyway planners``: plan deliveries on a map's network, list back-ends.
 
 ``skyway plan --from A --to B`` plans one request and prints a table of legs and stops (or the
-plan JSON of design.md section 3 with ``--json``); ``skyway plan --batch FILE`` plans the JSON
+plan JSON of docs/plans.md with ``--json``); ``skyway plan --batch FILE`` plans the JSON
 Lines requests of FILE, loading the map and building the network once, and writes one plan JSON
 per line, in order. Every plan goes through planners.verify before it is printed: a violation
 is a bug in the back-end, reported on stderr with exit 1.

@@ -1,6 +1,6 @@
 """The one energy model: drone profiles, flight time and SoC, and the CC-CV charging curve.
 
-A leaf module (design.md section 2): every planner back-end, the plan checker and the vehicle
+A leaf module (docs/energy.md): every planner back-end, the plan checker and the vehicle
 simulators under ``links/`` take their numbers from here, so that a plan and a flight agree.
 """
 
@@ -18,7 +18,7 @@ class ProfileError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class DroneProfile:
-    """A drone's flight and battery figures (design.md section 2)."""
+    """A drone's flight and battery figures (docs/energy.md)."""
 
     name: str
     speed_mps: float

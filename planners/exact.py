@@ -1,7 +1,7 @@
 """Back-end ``exact``: the reference optimum, a label-setting A* over (node, time, SoC).
 
-The model is design.md sections 2-3. Between two landings the drone flies the shortest path
-over the network (time and SoC are both proportional to length, so it is the fastest and the
+The model is docs/energy.md and docs/plans.md. Between two landings the drone flies the shortest
+path over the network (time and SoC are both proportional to length, so it is the fastest and the
 cheapest). A *label* is a touchdown at a stop: node v, touchdown time a (= ``arrive_s``), SoC s
 (= ``soc_arrive``), and the free gap [G0, G1] of v's pad that holds a (a stop's landed interval
 must lie in one gap between busy windows; touching a window's endpoint is allowed). The source is
@@ -46,7 +46,7 @@ The one exception is the maximiser at the right end d = d' - c, a "touch-and-go"
 and lifting off at once, no wait, no charge). It is generated when d' - c is itself one of the
 candidates above; it is not generated when its timing is set further downstream, i.e. when the
 landing at m is used as a hover, burning ``stop_s`` only so that a later pad is free by then.
-design.md has stops "to charge or to wait" and no hovering, so this search is exact over plans
+docs/plans.md has stops "to charge or to wait" and no hovering, so this search is exact over plans
 whose stops charge or wait (and over touch-and-goes at candidate times), which is the model's
 reading used throughout (see also planners/verify.py, which accepts either).
 

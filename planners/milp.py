@@ -22,7 +22,7 @@ source or out of the destination, none longer than the battery allows). For a re
 
 HiGHS solves it with a relative MIP gap of 1e-10; the chosen legs are expanded to the full node
 path and the stops, lift-off SoCs and waits are recomputed exactly with ``planners.energy``
-(``planners.mixed.timeline``). The stated bound: at most ``visits`` (default 1) landings per
+(``planners.timeline.timeline``). The stated bound: at most ``visits`` (default 1) landings per
 rooftop, each a copy of the node in the MILP. Graphs with more than ``MAX_NODES`` nodes or
 ``MAX_EDGES`` edges are refused with a reason.
 """
@@ -46,10 +46,9 @@ from planners.energy import (
     flight_time,
     time_from_empty,
 )
-from planners.mixed import MixedPlanner, Schedule, overlaps, path_data, timeline
 from planners.plan import Plan, PlanResult, Request
-from planners.registry import register
-from planners.timeline import request_problem, stay, timed
+from planners.registry import Planner, make_planner, register
+from planners.timeline import Schedule, overlaps, path_data, request_problem, stay, timed, timeline
 
 MAX_NODES = 30
 MAX_EDGES = 120
@@ -101,7 +100,7 @@ class MilpPlanner:
     visits: int = 1  # landings allowed per rooftop (the source: one more)
     time_limit_s: float = 60.0
     incumbent: bool = True  # bound the horizon by a ``mixed`` plan's arrival
-    _mixed: MixedPlanner | None = field(default=None, init=False, repr=False)
+    _mixed: Planner | None = field(default=None, init=False, repr=False)
 
     @property
     def refusal(self) -> str | None:
@@ -119,7 +118,7 @@ class MilpPlanner:
             # A feasible plan from ``mixed`` bounds the horizon, which tightens every big-M;
             # should the bounded model fail, the unbounded one decides.
             if self._mixed is None:
-                self._mixed = MixedPlanner(self.graph, self.profile)
+                self._mixed = make_planner("mixed", self.graph, self.profile)
             guess = self._mixed.plan(request)
             if isinstance(guess, Plan):
                 span = guess.arrive_s - request.depart_s

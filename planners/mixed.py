@@ -1,6 +1,6 @@
 """The ``mixed`` back-end: A* candidate paths, then a cvxpy/OSQP LP for charge levels and waits.
 
-How it plans a request (design.md section 3 semantics):
+How it plans a request (the plan semantics of docs/plans.md):
 
 1. **Candidate paths.** ``networkx.astar_path`` over edge length (flight time at constant
    speed), with the straight-line distance as heuristic, on the network seen through a weight
@@ -29,15 +29,12 @@ How it plans a request (design.md section 3 semantics):
    rooftops at once (busy pads too, first; their windows are then checked on the new path). A
    plan with several stops also tries dropping each stop in turn and relocating the rest. Only
    then are alternative candidate paths tried.
-3. **Levels and times (continuous part, the LP).** For the chosen stops a cvxpy LP picks the CC
-   and CV charge amounts at each stop (two variables per stop, CC first, so the convex curve is
-   modelled exactly; a stop whose arrival SoC lies above the knee is put in "all CV" mode), the
-   waits and hence every touchdown and lift-off time, minimising the arrival time. It is built
-   once per bucket of stop counts (1, 2, 4, 8, ...) with ``cp.Parameter``s (leg SoC costs, stop
-   costs, charge rates, charger and wait masks, time bounds; unused slots are zero-cost dummies)
-   and re-solved warm with OSQP (an LP is a QP with P = 0; ``polish=True``). The cache is
-   keyed by the number of stops (the path nodes the LP can act on), not of path nodes, since
-   the stop set is fixed before the LP.
+3. **Levels and times (continuous part, the LP).** For the chosen stops a cvxpy LP
+   (planners.levels) picks the CC and CV charge amounts at each stop, the waits and hence every
+   touchdown and lift-off time, minimising the arrival time; it is compiled once per bucket of
+   stop counts and re-solved warm with OSQP, in a ``LevelSolver`` each planner owns (locked,
+   so one planner may plan from several threads). The stop DP and the detour DP live in
+   planners.stops, the path arrays and the timeline walk in planners.timeline.
 4. **Busy windows (candidate stage).** Each stop's landed interval is checked against its pad's
    windows. A conflict branches on the side of the window (lift off before it: a bound on the
    departure; touch down after it: a bound on the arrival, met by waiting at an earlier stop),
@@ -55,10 +52,8 @@ anyway); the LP also always runs when rates differ.
 
 from __future__ import annotations
 
-import bisect
 import itertools
 import math
-import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -66,520 +61,21 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from planners.energy import DroneProfile, flight_soc, flight_time, time_from_empty
-from planners.plan import Plan, PlanResult, Request, Stop
+from planners.energy import DroneProfile, flight_soc
+from planners.levels import LevelSolver, repair_waits
+from planners.plan import Plan, PlanResult, Request
 from planners.registry import register
-from planners.timeline import assemble, landing, request_problem, stay, timed
-
-# Slack added to SoC targets so that rounding never lands a hair under the reserve.
-_SOC_EPS = 1e-12
-# Time slack (s) kept from busy-window edges in the LP, which is solved to ~1e-6 relative.
-_T_MARGIN = 1e-6
-# Stop-count buckets the LP is compiled for; above the last, it is compiled for the exact count.
-_BUCKETS = (1, 2, 4, 8, 16, 32, 64)
-_BIG = 1e3  # "no bound" for scaled times and masks in the LP
-
-
-@dataclass(frozen=True, slots=True)
-class PathData:
-    """A path's hops as arrays: prefix flight time and SoC at each path node."""
-
-    nodes: tuple[str, ...]
-    hop_s: tuple[float, ...]
-    hop_soc: tuple[float, ...]
-    cum_s: tuple[float, ...]
-    cum_soc: tuple[float, ...]
-
-
-@dataclass(frozen=True, slots=True)
-class Schedule:
-    """What a plan decides on a path: stop indices, lift-off SoC and wait at each stop."""
-
-    stops: tuple[int, ...]
-    soc_depart: tuple[float, ...]
-    waits: tuple[float, ...]
-
-
-def path_data(
-    graph: nx.Graph, profile: DroneProfile, nodes: Sequence[str], payload: float
-) -> PathData:
-    """Per-hop flight time and SoC along ``nodes`` (each hop must be an edge of ``graph``)."""
-    hop_s: list[float] = []
-    hop_soc: list[float] = []
-    for u, v in itertools.pairwise(nodes):
-        length = float(graph.edges[u, v]["length"])
-        hop_s.append(flight_time(profile, length))
-        hop_soc.append(flight_soc(profile, length, payload))
-    cum_s = [0.0]
-    cum_soc = [0.0]
-    for s, e in zip(hop_s, hop_soc, strict=True):
-        cum_s.append(cum_s[-1] + s)
-        cum_soc.append(cum_soc[-1] + e)
-    return PathData(tuple(nodes), tuple(hop_s), tuple(hop_soc), tuple(cum_s), tuple(cum_soc))
-
-
-def overlaps(
-    arrive_s: float, depart_s: float, busy: Sequence[tuple[float, float]]
-) -> tuple[float, float] | None:
-    """The first busy window the landed interval [arrive_s, depart_s] meets (touching is fine)."""
-    for t0, t1 in busy:
-        if arrive_s < t1 and depart_s > t0:
-            return (t0, t1)
-    return None
-
-
-def timeline(
-    graph: nx.Graph,
-    profile: DroneProfile,
-    request: Request,
-    data: PathData,
-    schedule: Schedule,
-    *,
-    planner: str,
-    check_busy: bool = True,
-) -> Plan | str:
-    """The exact plan for ``schedule`` on a path, recomputed with ``planners.energy``.
-
-    Lift-off SoCs are snapped up to what the next leg needs (and to [arrival, 1]); returns the
-    reason as a string when the schedule breaks a rule (SoC, charger, busy window).
-    """
-    reserve = profile.reserve
-    stop_at = {k: i for i, k in enumerate(schedule.stops)}
-    marks = [*schedule.stops, len(data.nodes) - 1]
-    t = request.depart_s
-    s = request.soc
-    stops: list[Stop] = []
-    for k in range(1, len(data.nodes)):
-        t += data.hop_s[k - 1]
-        s -= data.hop_soc[k - 1]
-        if k not in stop_at:
-            continue
-        i = stop_at[k]
-        node = data.nodes[k]
-        pad = graph.nodes[node]["pad"]
-        arrive = t + profile.stop_s
-        soc_arr = s - profile.stop_soc
-        if soc_arr < reserve - 1e-9:
-            return f"SoC {soc_arr:.4f} below reserve on landing at {node!r}"
-        soc_arr = max(soc_arr, reserve)
-        nxt = marks[i + 1]
-        need = data.cum_soc[nxt] - data.cum_soc[k] + reserve + _SOC_EPS
-        if nxt != len(data.nodes) - 1:
-            need += profile.stop_soc
-        target = max(schedule.soc_depart[i], need, soc_arr)
-        if target > 1.0:
-            if need > 1.0 + 1e-9:
-                return f"leg after {node!r} needs SoC {need:.4f} > 1"
-            target = 1.0
-        if target > soc_arr and not pad.charger:
-            if need <= soc_arr:
-                target = soc_arr
-            else:
-                return f"no charger at {node!r}"
-        if target - soc_arr <= 1e-12:
-            target = soc_arr
-        wait = schedule.waits[i] if schedule.waits[i] > 1e-9 else 0.0
-        stop = landing(profile, node, arrive_s=arrive, soc_arrive=soc_arr, soc_depart=target,
-                       charge_per_s=pad.charge_per_s, wait_s=wait)
-        if check_busy and overlaps(arrive, stop.depart_s, pad.busy) is not None:
-            return f"pad {node!r} busy while landed [{arrive:.3f}, {stop.depart_s:.3f}]"
-        stops.append(stop)
-        t = stop.depart_s
-        s = target
-    if s < reserve - 1e-9:
-        return f"SoC {s:.4f} below reserve at the destination"
-    return assemble(planner, request, data.nodes, stops, arrive_s=t, flight_s=data.cum_s[-1],
-                    soc_arrive=s)
-
-
-def choose_stops(
-    graph: nx.Graph,
-    profile: DroneProfile,
-    data: PathData,
-    soc0: float,
-    *,
-    banned: frozenset[int] = frozenset(),
-) -> tuple[tuple[int, ...], tuple[float, ...]] | None:
-    """The DP over path nodes: stops and lift-off SoCs under the "just enough" policy.
-
-    Labels per node are (overhead seconds, SoC on arrival, back pointer), kept Pareto-optimal.
-    Returns None when no stop set makes every leg fit the battery.
-    """
-    n = len(data.nodes) - 1
-    E = data.cum_soc
-    res, sc, stop_s = profile.reserve, profile.stop_soc, profile.stop_s
-    rates: list[float | None] = []
-    allowed: list[bool] = []
-    for k, node in enumerate(data.nodes):
-        pad = graph.nodes[node]["pad"]
-        allowed.append(0 < k < n and pad.charger and k not in banned)
-        rates.append(pad.charge_per_s)
-    # label: (cost, arr, node, parent label index, soc_depart at parent)
-    labels: list[tuple[float, float, int, int, float]] = []
-    per_node: dict[int, list[int]] = {}
-    best_final: tuple[float, int, float] | None = None
-    if soc0 - E[n] >= res - 1e-12:
-        return (), ()
-    for j in range(1, n):
-        if soc0 - E[j] - sc < res - 1e-12:
-            break
-        if allowed[j]:
-            labels.append((stop_s, soc0 - E[j] - sc, j, -1, soc0))
-            per_node.setdefault(j, []).append(len(labels) - 1)
-    for i in range(1, n):
-        for li in per_node.get(i, []):
-            cost, arr, _, _, _ = labels[li]
-            for j in range(i + 1, n + 1):
-                leg = E[j] - E[i]
-                need = leg + res + (sc if j < n else 0.0)
-                if need > 1.0 + 1e-12:
-                    break
-                dep = max(arr, need)
-                ch = (time_from_empty(profile, dep, rates[i])
-                      - time_from_empty(profile, arr, rates[i]))
-                if j == n:
-                    total = cost + ch
-                    if best_final is None or total < best_final[0]:
-                        best_final = (total, li, dep)
-                    continue
-                if not allowed[j]:
-                    continue
-                new = (cost + ch + stop_s, dep - leg - sc, j, li, dep)
-                keep = per_node.setdefault(j, [])
-                if any(labels[o][0] <= new[0] + 1e-12 and labels[o][1] >= new[1] - 1e-12
-                       for o in keep):
-                    continue
-                keep[:] = [o for o in keep
-                           if not (new[0] <= labels[o][0] and new[1] >= labels[o][1])]
-                labels.append(new)
-                keep.append(len(labels) - 1)
-    if best_final is None:
-        return None
-    _, li, dep = best_final
-    stops: list[int] = []
-    deps: list[float] = []
-    while li >= 0:
-        at, parent = labels[li][2], labels[li][3]
-        stops.append(at)
-        deps.append(dep)
-        dep = labels[li][4]
-        li = parent
-    return tuple(reversed(stops)), tuple(reversed(deps))
-
-
-def detour_path(
-    graph: nx.Graph,
-    profile: DroneProfile,
-    path: Sequence[str],
-    soc0: float,
-    payload: float,
-    *,
-    per_hop: int = 3,
-    spans: int = 1,
-    adj: dict[str, set[str]] | None = None,
-) -> list[str]:
-    """``path`` with the detours that give the stop DP better places to land.
-
-    A fixed path offers few rooftops to stop at, and the best split of a long trip often lands a
-    little off it. For every hop u -> v (and every ``spans``-hop stretch), the ``per_hop``
-    chargers w next to both ends (common neighbours) with the shortest detour u -> w -> v are
-    offered as side stops ("ladder" DP: the same "just enough"
-    labels over main and side positions, flight time counted); the detours that the best stop
-    set uses are spliced into the path.
-    """
-    G = graph
-    n = len(path) - 1
-    if n < 2:
-        return list(path)
-    per_m = flight_soc(profile, 1.0, payload)
-    speed = profile.speed_mps
-    res, sc, stop_s = profile.reserve, profile.stop_soc, profile.stop_s
-    cum = [0.0]
-    for u, v in itertools.pairwise(path):
-        cum.append(cum[-1] + float(G.edges[u, v]["length"]))
-    on_path = set(path)
-    # position: (entry index, exit index, length in, length out, node)
-    pos: list[tuple[int, int, float, float, str]] = []
-    for i in range(1, n):
-        if G.nodes[path[i]]["pad"].charger:
-            pos.append((i, i, 0.0, 0.0, path[i]))
-    for span in range(1, spans + 1):
-        for i in range(n - span + 1):
-            u, v = path[i], path[i + span]
-            direct = cum[i + span] - cum[i]
-            gu, gv = G[u], G[v]
-            side = []
-            common = (adj[u] & adj[v]) if adj is not None else (set(gu) & set(gv))
-            for w in common:
-                pad = G.nodes[w]["pad"]
-                if w in on_path or not pad.charger or pad.busy:
-                    continue  # side offers are free chargers only: busy ones need the LP
-                lin, lout = float(gu[w]["length"]), float(gv[w]["length"])
-                side.append((lin + lout - direct, lin, lout, w))
-            # Spread the offers along the hop: the shortest detour in each of ``per_hop`` bins
-            # of where w lies between u and v, so that stops can fall anywhere along it.
-            bins: dict[int, tuple[float, float, float, str]] = {}
-            for item in side:
-                f = item[1] / (item[1] + item[2]) if item[1] + item[2] > 0 else 0.5
-                key = min(int(f * per_hop), per_hop - 1)
-                if key not in bins or item < bins[key]:
-                    bins[key] = item
-            for _, lin, lout, w in bins.values():
-                pos.append((i, i + span, lin, lout, w))
-    if not pos:
-        return list(path)
-    pos.sort(key=lambda p: (p[0], p[1]))
-    entries = [p[0] for p in pos]
-    max_len = (1.0 - res) / per_m if per_m > 0 else math.inf
-    rate = [G.nodes[p[4]]["pad"].charge_per_s for p in pos]
-    # label: (cost s, soc on arrival, position, parent label)
-    labels: list[tuple[float, float, int, int]] = []
-    at: list[list[int]] = [[] for _ in pos]
-    best: tuple[float, int] | None = None
-
-    def add(q: int, cost: float, arr: float, parent: int) -> None:
-        keep = at[q]
-        for o in keep:
-            if labels[o][0] <= cost + 1e-12 and labels[o][1] >= arr - 1e-12:
-                return
-        keep[:] = [o for o in keep if not (cost <= labels[o][0] and arr >= labels[o][1])]
-        labels.append((cost, arr, q, parent))
-        keep.append(len(labels) - 1)
-
-    direct_len = cum[n]
-    if direct_len * per_m <= soc0 - res + 1e-12:
-        return list(path)
-    for q, (ent, _, lin, _, _) in enumerate(pos):
-        leg = cum[ent] + lin
-        if leg * per_m + sc > soc0 - res + 1e-12:
-            if cum[ent] * per_m > soc0:
-                break
-            continue
-        add(q, leg / speed + stop_s, soc0 - leg * per_m - sc, -1)
-    for p, (_, ex, _, lout, _) in enumerate(pos):
-        if not at[p]:
-            continue
-        start = bisect.bisect_left(entries, ex)
-        targets: list[tuple[int, float, bool]] = []
-        for q in range(start, len(pos)):
-            ent, _, lin, _, _ = pos[q]
-            if ent == ex and pos[q][1] == ent and pos[p][0] == ex:
-                continue  # same main node
-            leg = cum[ent] - cum[ex] + lout + lin
-            if cum[ent] - cum[ex] > max_len:
-                break
-            targets.append((q, leg, False))
-        final = cum[n] - cum[ex] + lout
-        if final <= max_len:
-            targets.append((-1, final, True))
-        for li in list(at[p]):
-            cost, arr, _, _ = labels[li]
-            for q, leg, last in targets:
-                need = leg * per_m + res + (0.0 if last else sc)
-                if need > 1.0 + 1e-12:
-                    continue
-                dep = max(arr, need)
-                ch = (time_from_empty(profile, dep, rate[p])
-                      - time_from_empty(profile, arr, rate[p]))
-                total = cost + ch + leg / speed
-                if last:
-                    if best is None or total < best[0]:
-                        best = (total, li)
-                else:
-                    add(q, total + stop_s, dep - leg * per_m - sc, li)
-    if best is None:
-        return list(path)
-    chosen: dict[int, tuple[str, int]] = {}
-    li = best[1]
-    while li >= 0:
-        ent, ex, _, _, w = pos[labels[li][2]]
-        if ex != ent:
-            chosen[ent] = (w, ex)
-        li = labels[li][3]
-    out = [path[0]]
-    i = 0
-    while i < n:
-        if i in chosen:
-            w, ex = chosen[i]
-            out.append(w)
-            i = ex
-        else:
-            i += 1
-        out.append(path[i])
-    return out
-
-
-@dataclass
-class _LP:
-    """One compiled LP for up to ``k`` stops (cvxpy, DPP, solved by OSQP)."""
-
-    k: int
-    problem: Any
-    params: dict[str, Any]
-    a: Any
-    b: Any
-    w: Any
-
-
-def _build_lp(k: int) -> _LP:
-    """Compile the levels-and-times LP for ``k`` stop slots (once per bucket)."""
-    import cvxpy as cp
-
-    a = cp.Variable(k, nonneg=True, name="cc")  # CC amount charged at each stop
-    b = cp.Variable(k, nonneg=True, name="cv")  # CV amount (above the knee)
-    w = cp.Variable(k, nonneg=True, name="wait")
-    p = {
-        "soc0": cp.Parameter(name="soc0"),
-        "leg": cp.Parameter(k + 1, name="leg"),  # SoC of the leg ending at each slot, then last
-        "sc": cp.Parameter(k, nonneg=True, name="stop_soc"),
-        "ta": cp.Parameter(k, nonneg=True, name="cc_s_per_soc"),
-        "tb": cp.Parameter(k, nonneg=True, name="cv_s_per_soc"),
-        "amax": cp.Parameter(k, nonneg=True, name="cc_mask"),
-        "bmax": cp.Parameter(k, nonneg=True, name="cv_mask"),
-        "relax": cp.Parameter(k, nonneg=True, name="cv_mode_relax"),
-        "wmax": cp.Parameter(k, nonneg=True, name="wait_mask"),
-        "base": cp.Parameter(k, name="base_time"),
-        "lb": cp.Parameter(k, name="arrive_lb"),
-        "ub": cp.Parameter(k, name="depart_ub"),
-        "reserve": cp.Parameter(name="reserve"),
-        "knee": cp.Parameter(name="knee"),
-    }
-    strict = np.tril(np.ones((k, k)), -1)
-    incl = np.tril(np.ones((k, k)))
-    c = a + b
-    arr = p["soc0"] - incl @ p["leg"][:k] - incl @ p["sc"] + strict @ c
-    dep = arr + c
-    ch = cp.multiply(p["ta"], a) + cp.multiply(p["tb"], b)
-    arrive = p["base"] + strict @ (w + ch)
-    depart = arrive + w + ch
-    cons = [
-        arr >= p["reserve"], dep <= 1.0, dep[k - 1] - p["leg"][k] >= p["reserve"],
-        a <= p["amax"], b <= p["bmax"], b >= dep - p["knee"] - p["relax"], w <= p["wmax"],
-        arrive >= p["lb"], depart <= p["ub"],
-    ]
-    problem = cp.Problem(cp.Minimize(cp.sum(ch) + cp.sum(w)), cons)
-    return _LP(k=k, problem=problem, params=p, a=a, b=b, w=w)
-
-
-_LP_CACHE: dict[int, _LP] = {}
-
-
-def _lp_for(m: int) -> _LP:
-    k = next((b for b in _BUCKETS if b >= m), m)
-    if k not in _LP_CACHE:
-        _LP_CACHE[k] = _build_lp(k)
-    return _LP_CACHE[k]
-
-
-def solve_levels(
-    graph: nx.Graph,
-    profile: DroneProfile,
-    request: Request,
-    data: PathData,
-    stops: Sequence[int],
-    *,
-    lower: dict[int, float] | None = None,
-    upper: dict[int, float] | None = None,
-    cv_mode: Sequence[bool] | None = None,
-) -> Schedule | None:
-    """Solve the LP for charge levels and waits at ``stops``; None when infeasible.
-
-    ``lower``/``upper`` bound a stop's touchdown / lift-off time (absolute seconds), keyed by the
-    stop's position in ``stops``; ``cv_mode[i]`` puts stop i in "all CV" mode.
-    """
-    import cvxpy as cp
-
-    m = len(stops)
-    lp = _lp_for(m)
-    k = lp.k
-    off = k - m  # dummies first: zero legs, no charge, no wait
-    tscale = 1.0 / profile.charge_per_s
-    leg = np.zeros(k + 1)
-    sc = np.zeros(k)
-    ta = np.zeros(k)
-    tb = np.zeros(k)
-    amax = np.zeros(k)
-    bmax = np.zeros(k)
-    relax = np.full(k, _BIG)
-    wmax = np.zeros(k)
-    base = np.zeros(k)
-    lb = np.full(k, -_BIG)
-    ub = np.full(k, _BIG)
-    prev = 0
-    for i, idx in enumerate(stops):
-        slot = off + i
-        pad = graph.nodes[data.nodes[idx]]["pad"]
-        rate = profile.charge_per_s if pad.charge_per_s is None else pad.charge_per_s
-        leg[slot] = data.cum_soc[idx] - data.cum_soc[prev]
-        sc[slot] = profile.stop_soc
-        ta[slot] = 1.0 / rate / tscale
-        tb[slot] = 1.0 / (rate * profile.cv_slow) / tscale
-        if pad.charger:
-            amax[slot] = 0.0 if (cv_mode and cv_mode[i]) else 1.0
-            bmax[slot] = 1.0
-        relax[slot] = _BIG if (cv_mode and cv_mode[i]) else 0.0
-        wmax[slot] = _BIG
-        base[slot] = (data.cum_s[idx] + (i + 1) * profile.stop_s) / tscale
-        if lower and i in lower:
-            lb[slot] = (lower[i] - request.depart_s + _T_MARGIN) / tscale
-        if upper and i in upper:
-            ub[slot] = (upper[i] - request.depart_s - _T_MARGIN) / tscale
-        prev = idx
-    leg[k] = data.cum_soc[-1] - data.cum_soc[prev]
-    values = {"soc0": request.soc, "leg": leg, "sc": sc, "ta": ta, "tb": tb, "amax": amax,
-              "bmax": bmax, "relax": relax, "wmax": wmax, "base": base, "lb": lb, "ub": ub,
-              "reserve": profile.reserve, "knee": profile.cv_knee}
-    for name, value in values.items():
-        lp.params[name].value = value
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # "may be inaccurate": we snap and recompute anyway
-            lp.problem.solve(solver=cp.OSQP, warm_start=True, polish=True, eps_abs=1e-7,
-                             eps_rel=1e-7, max_iter=20000)
-    except cp.error.SolverError:
-        return None
-    if lp.problem.status not in ("optimal", "optimal_inaccurate") or lp.a.value is None:
-        return None
-    a = np.maximum(lp.a.value[off:], 0.0)
-    b = np.maximum(lp.b.value[off:], 0.0)
-    w = np.maximum(lp.w.value[off:], 0.0) * tscale
-    socs: list[float] = []
-    s = request.soc
-    prev = 0
-    for i, idx in enumerate(stops):
-        s = s - (data.cum_soc[idx] - data.cum_soc[prev]) - profile.stop_soc
-        s = s + float(a[i] + b[i])
-        socs.append(min(s, 1.0))
-        prev = idx
-    return Schedule(stops=tuple(stops), soc_depart=tuple(socs), waits=tuple(float(x) for x in w))
-
-
-def _repair_waits(
-    graph: nx.Graph,
-    profile: DroneProfile,
-    request: Request,
-    data: PathData,
-    schedule: Schedule,
-    lower: dict[int, float],
-) -> Schedule:
-    """Top up waits so each lower-bounded touchdown is met exactly after snapping."""
-    waits = list(schedule.waits)
-    for _ in range(len(lower) + 1):
-        plan = timeline(graph, profile, request, data, Schedule(schedule.stops, schedule.soc_depart,
-                                                                tuple(waits)),
-                        planner="mixed", check_busy=False)
-        if not isinstance(plan, Plan):
-            break
-        changed = False
-        for i, st in enumerate(plan.stops):
-            short = lower.get(i, -math.inf) - st.arrive_s
-            if short > 0 and i > 0:
-                waits[i - 1] += short
-                changed = True
-                break
-        if not changed:
-            break
-    return Schedule(schedule.stops, schedule.soc_depart, tuple(waits))
+from planners.stops import choose_stops, detour_path
+from planners.timeline import (
+    PathData,
+    Schedule,
+    overlaps,
+    path_data,
+    request_problem,
+    stay,
+    timed,
+    timeline,
+)
 
 
 @dataclass
@@ -603,6 +99,7 @@ class MixedPlanner:
     _max_rate: float = field(init=False, repr=False)
     _csr_cache: Any = field(default=None, init=False, repr=False)
     _dst_cache: Any = field(default=None, init=False, repr=False)
+    _levels: LevelSolver = field(default_factory=LevelSolver, init=False, repr=False)
     _adj: dict[str, set[str]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -678,13 +175,14 @@ class MixedPlanner:
         """Network metres and Dijkstra predecessors from ``dst`` to every node, in :meth:`_csr`
         order (one scipy search, cached for the last destination: A* and relocation share it).
         """
-        if self._dst_cache is None or self._dst_cache[0] != dst:
+        cached = self._dst_cache  # one read: another thread may replace it
+        if cached is None or cached[0] != dst:
             from scipy.sparse.csgraph import dijkstra
 
             m, _, index, *_ = self._csr()
             dist, pred = dijkstra(m, directed=True, indices=index[dst], return_predecessors=True)
-            self._dst_cache = (dst, dist, pred)
-        return self._dst_cache[1], self._dst_cache[2]
+            cached = self._dst_cache = (dst, dist, pred)
+        return cached[1], cached[2]
 
     def _no_path(self, request: Request) -> str:
         src, dst = request.source, request.destination
@@ -753,12 +251,12 @@ class MixedPlanner:
             _, _, stops, lower, upper = queue.pop(0)
             budget[0] -= 1
             arr_modes = self._cv_modes(request, data, stops)
-            sched = solve_levels(G, prof, request, data, stops, lower=lower, upper=upper,
+            sched = self._levels.solve(G, prof, request, data, stops, lower=lower, upper=upper,
                                  cv_mode=arr_modes)
             if sched is None:
                 continue
             if lower:
-                sched = _repair_waits(G, prof, request, data, sched, lower)
+                sched = repair_waits(G, prof, request, data, sched, lower)
             plan = timeline(G, prof, request, data, sched, planner=self.name, check_busy=False)
             if not isinstance(plan, Plan):
                 continue
@@ -1040,5 +538,4 @@ def make_mixed(graph: nx.Graph, profile: DroneProfile) -> MixedPlanner:
     return MixedPlanner(graph, profile)
 
 
-__all__ = ["MixedPlanner", "PathData", "Schedule", "choose_stops", "make_mixed", "overlaps",
-           "path_data", "solve_levels", "timeline"]
+__all__ = ["MixedPlanner", "make_mixed"]

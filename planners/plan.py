@@ -1,4 +1,4 @@
-"""Requests and plans (design.md section 3): the plain data every back-end returns."""
+"""Requests and plans (docs/plans.md): the plain data every back-end returns."""
 
 from __future__ import annotations
 
@@ -65,7 +65,7 @@ class Request:
 
 @dataclass(frozen=True, slots=True)
 class Stop:
-    """An intermediate landing: touchdown, wait, charge, lift-off (design.md section 3)."""
+    """An intermediate landing: touchdown, wait, charge, lift-off (docs/plans.md)."""
 
     node: str
     arrive_s: float
@@ -103,7 +103,7 @@ class Plan:
     feasible: bool = field(default=True, init=False)
 
     def to_json(self) -> dict[str, Any]:
-        """The plan JSON of design.md section 3."""
+        """The plan JSON of docs/plans.md."""
         out: dict[str, Any] = {
             "planner": self.planner, "feasible": True, "source": self.source,
             "destination": self.destination, "depart_s": self.depart_s,
@@ -128,7 +128,7 @@ class Infeasible:
     feasible: bool = field(default=False, init=False)
 
     def to_json(self) -> dict[str, Any]:
-        """The infeasible object of design.md section 3."""
+        """The infeasible object of docs/plans.md."""
         return {
             "planner": self.planner, "feasible": False, "reason": self.reason,
             "source": self.source, "destination": self.destination, "solve_ms": self.solve_ms,

@@ -1,11 +1,11 @@
-"""An independent plan checker, written from design.md sections 2-3 alone.
+"""An independent plan checker, written from docs/energy.md and docs/plans.md alone.
 
 It shares no code with the search back-ends: it reads the profile's fields and recomputes the
 energy model itself (flight time L / speed; SoC used time x drain_per_s x ((mass + payload) /
 mass) ** 1.5; charging time T(b) - T(a) on the piecewise-linear CC-CV curve, with a pad's own
 ``charge_per_s`` replacing the profile's), then replays the plan hop by hop.
 
-Readings of design.md made explicit here:
+Readings of the model made explicit here:
 
 - Tolerance: two numbers agree when they differ by at most 1e-6 x max(1, |a|, |b|) (relative for
   large values, absolute near zero); a bound (SoC >= reserve, SoC <= 1, deadline) may be missed
@@ -73,7 +73,7 @@ def _pad(graph: Any, node: str) -> tuple[bool, float | None, list[tuple[float, f
 
 
 def verify(plan: Plan, graph: Any, profile: DroneProfile, request: Request) -> list[Violation]:
-    """Every way ``plan`` breaks design.md's model for ``request`` on ``graph``; [] when none."""
+    """Every way ``plan`` breaks the model for ``request`` on ``graph``; [] when none."""
     out: list[Violation] = []
 
     def bad(kind: str, what: str) -> None:

@@ -153,7 +153,7 @@ def brute_force(g: nx.Graph, prof: DroneProfile, req: Request, *, max_stops: int
                 grid: int = 20) -> float:
     """Earliest arrival over stop sequences, shortest paths and a grid of charge levels.
 
-    Written from design.md directly: at each stop charge to a level on the grid (or not at
+    Written from docs/plans.md directly: at each stop charge to a level on the grid (or not at
     all), then, if the next pad is busy at touchdown, wait here until touchdown falls at the
     window's end. Every plan it builds is valid, so exact must be no later.
     """

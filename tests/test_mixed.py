@@ -18,9 +18,10 @@ from hypothesis import strategies as st
 from maps.model import Pad
 from planners.exact import ExactPlanner
 from planners.milp import MilpPlanner
-from planners.mixed import MixedPlanner, Schedule, path_data, timeline
+from planners.mixed import MixedPlanner
 from planners.plan import Infeasible, Plan, Request
 from planners.registry import make_planner
+from planners.timeline import Schedule, path_data, timeline
 from planners.verify import verify
 from tests.helpers_graphs import PROFILE, line, network, random_network
 
@@ -275,3 +276,43 @@ def test_near_the_reserve_mixed_solves_every_test_bed_request_exact_solves() -> 
                 assert isinstance(got, Plan), (req, got)
                 assert got.arrive_s <= want.arrive_s * 1.01 + 1e-9, (req, got, want)
     assert checked > 50
+
+
+def test_one_planner_of_each_back_end_plans_from_four_threads_at_once() -> None:
+    # The LP of ``mixed`` is compiled once and re-solved with new parameters; two threads on
+    # one problem at once would read each other's data. Four threads share one planner of each
+    # back-end and start together; every plan must pass the checker and match a serial run.
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    g = random_network(11, 12, side_m=1500.0, busy_p=0.5)
+    nodes = sorted(g.nodes)
+    every = [Request(a, b, payload_kg=0.2 * (i % 3), soc=1.0 - 0.1 * (i % 4))
+             for i, (a, b) in enumerate(itertools.permutations(nodes, 2))]
+    for name, count in (("mixed", 96), ("exact", 96), ("paper", 96), ("milp", 12)):
+        reqs = every[:count]
+        serial = [make_planner(name, g, PROFILE).plan(r) for r in reqs]
+        shared = make_planner(name, g, PROFILE)
+        start = threading.Barrier(4)
+
+        def work(part: int, planner: object = shared, reqs: list[Request] = reqs,
+                 start: threading.Barrier = start) -> list[tuple[int, object]]:
+            start.wait(timeout=60)
+            return [(i, planner.plan(reqs[i]))  # type: ignore[attr-defined]
+                    for i in range(part, len(reqs), 4)]
+
+        with ThreadPoolExecutor(4) as pool:
+            got = [x for chunk in pool.map(work, range(4)) for x in chunk]
+        assert len(got) == len(reqs)
+        lp_used = 0
+        for i, res in got:
+            want = serial[i]
+            assert isinstance(res, Plan) == isinstance(want, Plan), (name, reqs[i], res, want)
+            if isinstance(res, Plan) and isinstance(want, Plan):
+                assert verify(res, g, PROFILE, reqs[i]) == [], (name, reqs[i])
+                assert res.arrive_s == pytest.approx(want.arrive_s, rel=1e-6), (name, reqs[i])
+                rates = {g.nodes[st.node]["pad"].charge_per_s for st in res.stops}
+                lp_used += res.wait_s > 0 or len(rates) > 1  # plans whose levels the LP set
+        assert sum(isinstance(w, Plan) for w in serial) > len(reqs) // 2
+        if name == "mixed":
+            assert lp_used >= 5  # the LP ran in the threads, not only the stop DP
