@@ -1,129 +1,123 @@
-"""Benchmark the planner back-ends on the Sydney map and a 5,000-building synthetic city.
+"""The planner matrix: every back-end over city sizes, drone families, busy shares and low SoC.
 
-For each map: ``--requests`` seeded random requests (planners.compare's generator: random rooftop
-pairs, random payloads, busy windows on ``--busy-fraction`` of the pads), each back-end timed per
-call; every plan is verified. Printed per back-end: median and p95 solve time, share solved, mean
-and max gap to ``exact`` (trip time, over the requests both solved), the share within 1 % of
-exact (of the requests exact solved), and verification failures. ``mixed c=N`` rows are the
-``mixed`` back-end with N candidate paths (the registered default is marked).
+Cities: seeded synthetic cities (maps.synth, seed 1) of 250, 1,000 and 5,000 buildings, their
+network built once at the widest drone's width and the cities' 500 m range. Drones (below):
+``fast-charge`` (2 %/s CC), ``slow-charge`` (issue 13's quadcopter: drains 1 %/s, charges
+0.4 %/s CC-CV, 25 s per stop, payload up to 2.5 kg) and ``heavy-lift`` (a 25 kg airframe
+carrying up to 10 kg). Busy windows on 0, 10 % and 30 % of the pads; starting SoC uniform in
+[0.35, 1]. Per cell and back-end (planners.matrix): median, p95 and max solve ms, share solved,
+misses against ``exact``, checker violations, mean and max gap to ``exact``; one run prints the
+whole table (``--json``: the rows as JSON). ``--quick`` runs a smaller sample.
 
-    .venv/bin/python bench/planners.py [--requests 500] [--seed 1] [--busy-fraction 0.1]
+``--repro`` runs the issue's single cell instead: a 200-building city, the slow-charging drone,
+30 % busy, 1,000 requests.
+
+    .venv/bin/python bench/planners.py [--quick] [--requests 60] [--json] [--repro]
 """
 
 from __future__ import annotations
 
 import argparse
-import random
-import statistics
+import json
+import pickle
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from _timing import Timing, add_request_options, pct, time_requests
-
-from planners.compare import random_requests, typical_trip_s, with_busy_windows
 from planners.energy import DroneProfile
-from planners.mixed import MixedPlanner
-from planners.registry import make_planner
+from planners.matrix import HEADER, Cell, CellStats, row_cells, run_cell
+
+DRONES: dict[str, tuple[DroneProfile, float]] = {  # profile, largest payload (kg)
+    "fast-charge": (DroneProfile(
+        name="fast-charge", speed_mps=15.0, mass_kg=5.0, width_m=1.0, drain_per_s=0.006,
+        stop_s=15.0, stop_soc=0.01, reserve=0.15, charge_per_s=0.02, cv_knee=0.8,
+        cv_slow=0.5), 1.0),
+    "slow-charge": (DroneProfile(
+        name="slow-charge", speed_mps=10.0, mass_kg=2.0, width_m=1.0, drain_per_s=0.01,
+        stop_s=25.0, stop_soc=0.02, reserve=0.15, charge_per_s=0.004, cv_knee=0.8,
+        cv_slow=0.4), 2.5),
+    "heavy-lift": (DroneProfile(
+        name="heavy-lift", speed_mps=10.0, mass_kg=25.0, width_m=2.0, drain_per_s=1 / 900,
+        stop_s=30.0, stop_soc=0.01, reserve=0.2, charge_per_s=0.0025, cv_knee=0.9,
+        cv_slow=0.3), 10.0),
+}
+WIDTH_M = 2.0  # the widest drone's: one network per city serves every drone
 
 
-def sydney() -> tuple[str, Any, DroneProfile]:
-    """The bundled Sydney CBD map, built as ``skyway`` builds it by default."""
-    from gcs.cmd_map import network_from_args
-
-    ns = argparse.Namespace(map="sydney-cbd", drone=None, width=None, clearance=None,
-                            max_range=None)
-    city, graph, profile = network_from_args(ns)
-    return city.name, graph, profile
-
-
-def synthetic(n: int, seed: int) -> tuple[str, Any, DroneProfile]:
-    """A synthetic city of ``n`` buildings, with its own range and the default drone."""
+def city(n: int, cache: Path | None) -> Any:
+    """The synthetic city of ``n`` buildings' network (pickled in ``cache`` when given)."""
+    path = cache / f"synth-{n}-w{WIDTH_M:g}.pickle" if cache else None
+    if path is not None and path.exists():
+        with path.open("rb") as fh:
+            return pickle.load(fh)  # our own cache file
     from maps.network import build_network
     from maps.synth import synth_city
-    from planners.energy import DEFAULT_PROFILE, load_profile
 
-    city = synth_city(n, seed=seed)
-    profile = load_profile(getattr(city, "drone", None) or DEFAULT_PROFILE)
-    graph = build_network(city, width_m=profile.width_m,
-                          max_range_m=getattr(city, "max_range_m", None))
-    return city.name, graph, profile
+    c = synth_city(n, seed=1)
+    graph = build_network(c, width_m=WIDTH_M, max_range_m=c.max_range_m)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("wb") as fh:
+            pickle.dump(graph, fh)
+    return graph
 
 
-def run(name: str, graph: Any, profile: DroneProfile, *, requests: int, seed: int,
-        busy_fraction: float) -> None:
-    """Time every back-end on one map and print its table."""
-    rng = random.Random(seed)
-    reqs = random_requests(graph, profile, requests, rng)
-    g, busy = with_busy_windows(graph, profile, busy_fraction, rng,
-                                typical_trip_s(graph, profile, reqs))
-    default_c = MixedPlanner(g, profile).candidates
-    makers: list[tuple[str, Callable[[], Any]]] = [
-        ("paper", lambda: make_planner("paper", g, profile)),
-        ("exact", lambda: make_planner("exact", g, profile)),
-        *[(f"mixed c={c}" + (" (default)" if c == default_c else ""),
-           lambda c=c: MixedPlanner(g, profile, candidates=c)) for c in (1, 2, 3)],
-        ("milp", lambda: make_planner("milp", g, profile)),
-    ]
-    print(f"\n{name}: {g.number_of_nodes()} nodes, {g.number_of_edges()} edges, drone "
-          f"{profile.name}, {len(reqs)} requests (seed {seed}), busy windows on {busy} pads")
-    trips: dict[str, list[float | None]] = {}
-    rows: list[tuple[str, Timing | str]] = []
-    for label, make in makers:
-        planner = make()
-        refusal = getattr(planner, "refusal", None)
-        if refusal:
-            rows.append((label, f"refused: {refusal}"))
-            continue
-        planner.plan(reqs[0])  # warm-up: compile, caches
-        got = time_requests(planner, reqs, g, profile)
-        trips[label] = got.trips
-        rows.append((label, got))
-    ex = trips.get("exact")
-    print("(ms per request: each planner.plan call, after the back-end's per-network set-up "
-          "and one warm-up request)")
-    print(f"{'back-end':<20} {'median ms':>10} {'p95 ms':>9} {'solved':>8} {'mean gap':>9} "
-          f"{'max gap':>8} {'<=1% of exact':>14} {'bad':>4}")
-    for label, data in rows:
-        if isinstance(data, str):
-            print(f"{label:<20} {data}")
-            continue
-        ms, out = data.ms, data.trips
-        gaps = []
-        within = 0
-        ex_solved = 0
-        if ex is not None:
-            for t, e in zip(out, ex, strict=True):
-                if e is None:
-                    continue
-                ex_solved += 1
-                if t is not None:
-                    gaps.append((t - e) / e)
-                    within += (t - e) / e <= 0.01
-        mg = f"{100 * statistics.fmean(gaps):.2f}%" if gaps else "-"
-        xg = f"{100 * max(gaps):.2f}%" if gaps else "-"
-        w = f"{100 * within / ex_solved:.1f}%" if ex_solved else "-"
-        print(f"{label:<20} {statistics.median(ms):>10.2f} {pct(ms, 0.95):>9.2f} "
-              f"{100 * data.solved:>7.1f}% {mg:>9} {xg:>8} {w:>14} {data.bad:>4}")
+def print_table(rows: list[CellStats]) -> None:
+    """The matrix as an aligned text table."""
+    cells = [HEADER, *[row_cells(s) for s in rows]]
+    widths = [max(len(c[i]) for c in cells) for i in range(len(HEADER))]
+    for k, c in enumerate(cells):
+        print("  ".join(x.ljust(w) if i < 4 else x.rjust(w)
+                        for i, (x, w) in enumerate(zip(c, widths, strict=True))))
+        if k == 0:
+            print("  ".join("-" * w for w in widths))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_request_options(ap)
-    ap.add_argument("--only", choices=("sydney", "synthetic"), default=None)
+    ap.add_argument("--quick", action="store_true", help="a smaller sample (20 per cell)")
+    ap.add_argument("--requests", type=int, default=None, help="requests per cell (60)")
+    ap.add_argument("--sizes", default="250,1000,5000")
+    ap.add_argument("--drones", default=",".join(DRONES))
+    ap.add_argument("--busy", default="0,0.1,0.3")
+    ap.add_argument("--planners", default="exact,mixed,paper")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--repro", action="store_true", help="the issue's 200-building cell")
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/skyway-bench"),
+                    help="where built networks are pickled ('' for none)")
     args = ap.parse_args()
-    kw = {"requests": args.requests, "seed": args.seed, "busy_fraction": args.busy_fraction}
-    if args.only in (None, "sydney"):
-        run(*sydney(), **kw)
-    if args.only in (None, "synthetic"):
-        t0 = time.perf_counter()
-        built = synthetic(args.buildings, seed=1)
-        print(f"(synthetic city built in {time.perf_counter() - t0:.1f} s)")
-        run(*built, **kw)
+    cache = args.cache if str(args.cache) else None
+    planners = args.planners.split(",")
+    n_req = args.requests or (20 if args.quick else 60)
+    if args.repro:
+        plan = [(200, "slow-charge", 0.3)]
+        n_req = args.requests or 1000
+    else:
+        plan = [(int(n), d, float(b)) for n in args.sizes.split(",")
+                for d in args.drones.split(",") for b in args.busy.split(",")]
+    t0 = time.perf_counter()
+    rows: list[CellStats] = []
+    graphs: dict[int, Any] = {}
+    for n, drone, busy in plan:
+        if n not in graphs:
+            graphs[n] = city(n, cache)
+        profile, payload = DRONES[drone]
+        cell = Cell(city=f"synth-{n}", graph=graphs[n], profile=profile, busy_fraction=busy,
+                    max_payload_kg=payload, requests=n_req, seed=args.seed)
+        got = run_cell(cell, planners)
+        rows += got
+        worst = max(got, key=lambda s: s.max_ms)
+        print(f"[{time.perf_counter() - t0:5.0f} s] synth-{n} {drone} busy {busy:g}: slowest "
+              f"{worst.planner} max {worst.max_ms:.0f} ms", file=sys.stderr, flush=True)
+    if args.json:
+        print(json.dumps([r.to_json() for r in rows], indent=1))
+    else:
+        print(f"\n{len(plan)} cells x {n_req} requests, {time.perf_counter() - t0:.0f} s\n")
+        print_table(rows)
 
 
 if __name__ == "__main__":

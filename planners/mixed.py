@@ -44,6 +44,9 @@ How it plans a request (the plan semantics of docs/plans.md):
    the whole timeline is recomputed with ``planners.energy``; a result that breaks any rule is
    dropped. The best recomputed plan over the candidates wins. As a restriction of the full
    problem, ``mixed`` is never better than ``exact``.
+6. **Last resort.** A restriction can miss: when the candidate stage finds no schedule (or
+   none by the deadline), ``exact`` plans the request, and the plan says so
+   (``fallback: "exact"`` in its JSON). So ``mixed`` is infeasible only where ``exact`` is.
 
 When no stop has a busy conflict and every charging stop charges at the same rate, the DP's
 levels are already optimal for its stop set, so the LP is skipped (``lp_always=True`` runs it
@@ -52,6 +55,7 @@ anyway); the LP also always runs when rates differ.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Iterator, Sequence
@@ -93,6 +97,7 @@ class MixedPlanner:
     detour_spans: int = 1  # side stops also between path nodes this many hops apart
     reroute: bool = False  # also try shortest paths between the chosen stops
     relocate: int = 2  # passes moving stops to better rooftops (csgraph Dijkstra); 0: off
+    last_resort: bool = True  # plan with ``exact`` when the candidate stage finds nothing
     name: str = "mixed"
     _pos: dict[str, tuple[float, float, float]] = field(init=False, repr=False)
     _max_edge: float = field(init=False, repr=False)
@@ -100,6 +105,7 @@ class MixedPlanner:
     _csr_cache: Any = field(default=None, init=False, repr=False)
     _dst_cache: Any = field(default=None, init=False, repr=False)
     _levels: LevelSolver = field(default_factory=LevelSolver, init=False, repr=False)
+    _exact: Any = field(default=None, init=False, repr=False)
     _adj: dict[str, set[str]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -513,15 +519,36 @@ class MixedPlanner:
                         <= (bound - request.depart_s) * (1.0 + self.good_enough)):
                     break
         if not any_path:
-            return self._no_path(request)
+            return self._last_resort(request, self._no_path(request))
         if best is None:
-            return (f"no charging schedule found from {request.source!r} to "
-                    f"{request.destination!r}: pads on the candidate routes lack chargers or "
-                    "are busy")
+            return self._last_resort(
+                request, f"no charging schedule found from {request.source!r} to "
+                f"{request.destination!r}: pads on the candidate routes lack chargers or are busy")
         if request.deadline_s is not None and best.arrive_s > request.deadline_s + 1e-9:
-            return (f"deadline {request.deadline_s:g} s unreachable: best arrival found "
-                    f"{best.arrive_s:.1f} s")
+            return self._last_resort(
+                request, f"deadline {request.deadline_s:g} s unreachable: best arrival found "
+                f"{best.arrive_s:.1f} s")
         return best
+
+    def _last_resort(self, request: Request, reason: str) -> Plan | str:
+        """``exact``'s plan when the candidate stage found none (or none by the deadline).
+
+        The candidate stage is a restriction of the problem, so it can miss a flyable
+        delivery; ``exact`` cannot. Its plan is returned as this back-end's, marked
+        ``fallback="exact"``; when ``exact`` has none either, the candidate stage's reason
+        stands. ``last_resort=False`` turns this off (the candidate stage alone).
+        """
+        if not self.last_resort:
+            return reason
+        exact = self._exact
+        if exact is None:
+            from planners.exact import ExactPlanner
+
+            exact = self._exact = ExactPlanner(self.graph, self.profile)
+        got = exact.plan(request)
+        if not isinstance(got, Plan):
+            return reason
+        return dataclasses.replace(got, planner=self.name, fallback="exact", solve_ms=0.0)
 
 
 def _walk(pred: np.ndarray, start: int, end: int) -> list[int]:

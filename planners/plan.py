@@ -100,6 +100,9 @@ class Plan:
     stops: tuple[Stop, ...] = ()
     solve_ms: float = 0.0
     soc_arrive: float | None = None  # SoC when the last hop ends at the destination
+    # How a heuristic back-end found this plan when its first stage could not: None (it did),
+    # "widened" (more candidate paths) or "exact" (the exact search, as the last resort).
+    fallback: str | None = None
     feasible: bool = field(default=True, init=False)
 
     def to_json(self) -> dict[str, Any]:
@@ -113,6 +116,8 @@ class Plan:
         }
         if self.soc_arrive is not None:
             out["soc_arrive"] = self.soc_arrive
+        if self.fallback is not None:
+            out["fallback"] = self.fallback
         return out
 
 
