@@ -181,11 +181,28 @@ class ExactPlanner:
         # A trial that finds only a later arrival leaves it as the incumbent for the last search.
         base = self._trip_floor(req, src, dst)
         incumbent = INF
-        for step in self.trials if self.upper_bound and math.isfinite(base) else ():
-            trial = req.depart_s + (base - req.depart_s) * (1 + step) + 1e-9
+        steps = self.trials if self.upper_bound and math.isfinite(base) else ()
+
+        def at(step: float) -> float:
+            return req.depart_s + (base - req.depart_s) * (1 + step) + 1e-9
+
+        # One subnetwork for every trial, the largest trial's: a search bounded by B may use
+        # the tables of any subnetwork that holds every rooftop a plan before B can use (its
+        # distances are real paths, no longer than the smaller one's), and the trials then
+        # share the reach tables they compute instead of each building its own.
+        shared = self._reach_for(req, src, dst, at(max(steps))) if steps else None
+        top = at(max(steps)) if steps else INF
+        if shared is not None and shared[1] is not None:
+            # Every plan either stays in the subnetwork, so flies at least its distance to the
+            # destination, or arrives after ``top``: the floor on that distance holds below it.
+            on_net = float(shared[1](dst)[src])
+            if math.isfinite(on_net) and on_net > idx.straight(src, dst):
+                base = min(self._trip_floor(req, src, dst, on_net), top)
+        for step in steps:
+            trial = min(at(step), top)
             if trial >= incumbent:
                 break
-            tables = self._reach_for(req, src, dst, trial)
+            tables = shared if shared is not None else self._reach_for(req, src, dst, trial)
             found = self._search(req, src, dst, weight=1.0, bound=trial, tables=tables)
             if isinstance(found, Infeasible):
                 return found
@@ -193,6 +210,8 @@ class ExactPlanner:
                 if found[0] < trial:
                     return self._answer(req, found, dst, tables)
                 incumbent = min(incumbent, found[0])
+            if trial >= top:
+                break
         bound = INF
         if math.isfinite(incumbent):
             bound = incumbent * (1 + 1e-9) + 1e-9
@@ -233,20 +252,30 @@ class ExactPlanner:
             return Infeasible(planner=self.name, reason=deadline_reason(req, best))
         return self._build(req, labels, best_end, dst, best, tables[0])
 
-    def _trip_floor(self, req: Request, src: int, dst: int) -> float:
-        """A lower bound on the arrival: the straight line at full speed, the landings a
-        battery of the request's SoC cannot avoid on it, and the charging at the fastest rate."""
+    def _trip_floor(self, req: Request, src: int, dst: int, length: float | None = None) -> float:
+        """A lower bound on the arrival: ``length`` (default the straight line) at full speed,
+        the landings a battery of the request's SoC cannot avoid on it (or one or two more),
+        and the charging at the fastest rate, in CC only up to the knee (from the request's SoC
+        and from the reserve at each landing), the rest at the CV rate: the search's h at the
+        source, so a trial bound just above it is just above the optimum more often."""
         idx, p = self.idx, self.profile
-        length = idx.straight(src, dst)
+        if length is None:
+            length = idx.straight(src, dst)
         fly = length * idx.drain(req.payload_kg) / p.speed_mps
         usable = 1.0 - p.reserve - p.stop_soc
         short = max(fly + p.reserve - req.soc, 0.0)
         if short > 0 and (usable <= 0 or idx.max_rate <= 0):
             return INF
-        k = math.ceil(short / usable - 1e-12) if short > 0 else 0
-        deficit = max(fly + p.reserve + k * p.stop_soc - req.soc, 0.0)
-        charge = deficit / idx.max_rate if deficit > 0 else 0.0
-        return req.depart_s + length / p.speed_mps + k * p.stop_s + charge
+        k0 = math.ceil(short / usable - 1e-12) if short > 0 else 0
+        inv_cc = 1.0 / idx.max_rate if idx.max_rate > 0 else INF
+        cc_here, cc_stop = max(p.cv_knee - req.soc, 0.0), max(p.cv_knee - p.reserve, 0.0)
+        best = INF
+        for k in (k0, k0 + 1, k0 + 2) if short > 0 else (0,):
+            deficit = max(fly + p.reserve + k * p.stop_soc - req.soc, 0.0)
+            cc = min(deficit, cc_here + k * cc_stop)
+            charge = cc * inv_cc + (deficit - cc) * inv_cc / p.cv_slow if deficit > 0 else 0.0
+            best = min(best, k * p.stop_s + charge)
+        return req.depart_s + length / p.speed_mps + best
 
     def _lower_bound(self, req: Request, src: int, dst: int, stop: bool) -> np.ndarray:
         """A lower bound on the arrival of any plan that flies over each node (lands there).
@@ -277,7 +306,9 @@ class ExactPlanner:
         keep[src] = keep[dst] = True
         if keep.sum() > self.subnetwork * len(keep):
             return idx.reach, idx.distances_from
-        return idx.reach_within(keep)
+        # No leg between landings flies further than a full battery with this payload.
+        per_m = idx.drain(req.payload_kg) / self.profile.speed_mps
+        return idx.reach_within(keep, (1.0 - self.profile.reserve) / per_m)
 
     def _search(
         self, req: Request, src: int, dst: int, *, weight: float, bound: float,
@@ -595,21 +626,21 @@ def _undominated(
     """
     xs, ts = _breakpoints(p, 1.0)
     t_soc = np.interp(np.clip(soc, 0.0, 1.0), xs, ts) / rate  # T_m(soc) on each pad
-    out = good.copy()
     n = len(arr)
     arr = np.where(good, arr, np.inf)  # a candidate that is not good dominates nothing
-    for i in range(n):
-        for j in range(n):
-            if i == j:
-                continue
-            earlier = arr[i] <= arr[j] + _DOM
-            more = soc[i] >= soc[j] - _DOM
-            with np.errstate(invalid="ignore"):
-                more |= charger & (t_soc[i] + (arr[j] - arr[i]) >= t_soc[j] - _DOM)
-            beaten = good[i] & earlier & more
-            if i > j:  # ties: keep the lower row
-                beaten &= ~((arr[i] >= arr[j] - _DOM) & (soc[i] <= soc[j] + _DOM))
-            out[j] &= ~beaten
+    # All pairs at once: axis 0 the dominating row i, axis 1 the dominated row j, then pads.
+    a_i, a_j = arr[:, None, :], arr[None, :, :]
+    s_i, s_j = soc[:, None, :], soc[None, :, :]
+    with np.errstate(invalid="ignore"):
+        earlier = a_i <= a_j + _DOM
+        more = (s_i >= s_j - _DOM) | (charger & (t_soc[:, None, :] + (a_j - a_i)
+                                                 >= t_soc[None, :, :] - _DOM))
+        tie = (a_i >= a_j - _DOM) & (s_i <= s_j + _DOM)
+    beaten = good[:, None, :] & earlier & more
+    later = np.tril(np.ones((n, n), dtype=bool), -1)[:, :, None]  # i > j: ties keep row j
+    beaten &= ~(later & tie)
+    beaten &= ~np.eye(n, dtype=bool)[:, :, None]
+    out: np.ndarray = good & ~beaten.any(axis=0)
     return out
 
 

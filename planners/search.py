@@ -175,7 +175,7 @@ class NetworkIndex:
         return got
 
     def reach_within(
-        self, keep: npt.NDArray[np.bool_],
+        self, keep: npt.NDArray[np.bool_], range_m: float | None = None,
     ) -> tuple[Callable[[int], Reach], Callable[[int], FloatArray]]:
         """Reach tables over the subnetwork of the ``keep`` nodes (one search's, cached there).
 
@@ -184,10 +184,12 @@ class NetworkIndex:
         shorter than the network's), and equal on every path that stays inside ``keep``. On a
         small ``keep`` these tables cost a fraction of the full ones. Returns the reach
         function and the distances function (as :meth:`distances_from`) of the subnetwork.
+        ``range_m`` (default: the empty drone's full-battery range) bounds the reach tables; a
+        search with a payload passes its own, shorter range, which no leg can exceed.
         """
         sub = np.flatnonzero(keep)
         graph = self.csr[sub][:, sub]
-        limit = self.range_m * (1 + 1e-12)
+        limit = min(self.range_m, INF if range_m is None else range_m) * (1 + 1e-12)
         local = np.full(len(keep), -1, dtype=np.int64)
         local[sub] = np.arange(len(sub))
         cache: dict[int, Reach] = {}
@@ -207,10 +209,14 @@ class NetworkIndex:
                                        pred=sub[pred[at]])
             return got
 
+        dist_cache: dict[int, FloatArray] = {}
+
         def distances(j: int) -> FloatArray:
-            out = np.full(len(keep), INF)
-            out[sub] = dijkstra(graph, directed=True, indices=int(local[j]))
-            return out
+            got = dist_cache.get(j)
+            if got is None:
+                got = dist_cache[j] = np.full(len(keep), INF)
+                got[sub] = dijkstra(graph, directed=True, indices=int(local[j]))
+            return got
 
         return reach, distances
 
