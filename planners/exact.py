@@ -75,8 +75,8 @@ Pruning by B never removes a label of a plan arriving before B. Hence a search b
 that finds an arrival below B has found the optimum, and one that finds none has proved that
 no plan beats B.
 
-Which bounds. First trial bounds just above a floor on the trip (the straight line at full
-speed, its unavoidable landings and charging at the fastest rate): 3 %, 8 % and 20 % above it
+Which bounds. First trial bounds just above a floor on the trip (h at the source over the
+largest trial's subnetwork): 3 %, 8 % and 20 % above it, all on that one subnetwork
 (``trials``); most requests end in the first, on a subnetwork of a few hundred rooftops. If
 none does, the earliest arrival a trial found (a real plan) bounds the last search; if none
 found any, incumbents: the ``paper`` heuristic's plan, then the same search with the
@@ -85,11 +85,8 @@ optimal), bounded by the first; the A* run bounded by the better of the two then
 improves it. ``max_labels`` caps the work; hitting it returns an ``Infeasible`` that says so,
 never a silent answer.
 
-Precomputation per network (shared with ``paper`` through planners.search): node arrays, the
-pads' free gaps as flat arrays, and, per node on first use, the shortest-path table to every
-node within a full battery's range (used when a search's bound leaves most of the network).
-Expansion is vectorised: one column per (reachable pad, free gap), one row per candidate
-departure, then dominance among them, before any label is made.
+Shared with ``paper`` (planners.search): node arrays, flat free gaps, cached reach tables.
+Expansion is vectorised (a column per pad and gap, a row per departure; planners.exact_rules).
 """
 
 from __future__ import annotations
@@ -102,7 +99,8 @@ from typing import Any
 
 import numpy as np
 
-from planners.energy import DroneProfile, charge_time, soc_after_charge, time_from_empty
+from planners.energy import DroneProfile, charge_time
+from planners.exact_rules import breakpoints, charge_times, covers, trip_floor, undominated
 from planners.paper import PaperPlanner
 from planners.plan import Infeasible, Plan, PlanResult, Request, Stop
 from planners.registry import register
@@ -253,29 +251,11 @@ class ExactPlanner:
         return self._build(req, labels, best_end, dst, best, tables[0])
 
     def _trip_floor(self, req: Request, src: int, dst: int, length: float | None = None) -> float:
-        """A lower bound on the arrival: ``length`` (default the straight line) at full speed,
-        the landings a battery of the request's SoC cannot avoid on it (or one or two more),
-        and the charging at the fastest rate, in CC only up to the knee (from the request's SoC
-        and from the reserve at each landing), the rest at the CV rate: the search's h at the
-        source, so a trial bound just above it is just above the optimum more often."""
-        idx, p = self.idx, self.profile
+        """``trip_floor`` of this network: ``length`` defaults to the straight line."""
+        idx = self.idx
         if length is None:
             length = idx.straight(src, dst)
-        fly = length * idx.drain(req.payload_kg) / p.speed_mps
-        usable = 1.0 - p.reserve - p.stop_soc
-        short = max(fly + p.reserve - req.soc, 0.0)
-        if short > 0 and (usable <= 0 or idx.max_rate <= 0):
-            return INF
-        k0 = math.ceil(short / usable - 1e-12) if short > 0 else 0
-        inv_cc = 1.0 / idx.max_rate if idx.max_rate > 0 else INF
-        cc_here, cc_stop = max(p.cv_knee - req.soc, 0.0), max(p.cv_knee - p.reserve, 0.0)
-        best = INF
-        for k in (k0, k0 + 1, k0 + 2) if short > 0 else (0,):
-            deficit = max(fly + p.reserve + k * p.stop_soc - req.soc, 0.0)
-            cc = min(deficit, cc_here + k * cc_stop)
-            charge = cc * inv_cc + (deficit - cc) * inv_cc / p.cv_slow if deficit > 0 else 0.0
-            best = min(best, k * p.stop_s + charge)
-        return req.depart_s + length / p.speed_mps + best
+        return trip_floor(self.profile, req, length, idx.drain(req.payload_kg), idx.max_rate)
 
     def _lower_bound(self, req: Request, src: int, dst: int, stop: bool) -> np.ndarray:
         """A lower bound on the arrival of any plan that flies over each node (lands there).
@@ -407,10 +387,10 @@ class ExactPlanner:
             rate = float(idx.rate[node])
             for k in ids:
                 other = labels[k]
-                if other.arrive <= arrive + _DOM and _covers(p, charges, rate, other.arrive,
+                if other.arrive <= arrive + _DOM and covers(p, charges, rate, other.arrive,
                                                              other.soc, arrive, soc):
                     return
-                if arrive <= other.arrive + _DOM and _covers(p, charges, rate, arrive, soc,
+                if arrive <= other.arrive + _DOM and covers(p, charges, rate, arrive, soc,
                                                              other.arrive, other.soc):
                     other.dead = True
                 else:
@@ -498,7 +478,7 @@ class ExactPlanner:
             deps, socs, f_m = deps[:, cols], socs[:, cols], f_m[:, cols]
             pn_c, gi = nodes[cols], gi[cols]
             if len(deps) > 1:
-                good = _undominated(p, good, arr_m, soc_m, idx.charger[pn_c], idx.rate[pn_c])
+                good = undominated(p, good, arr_m, soc_m, idx.charger[pn_c], idx.rate[pn_c])
             rk, ck = np.nonzero(good)
             for m, g, ar, so, de, sg, fv in zip(
                     pn_c[ck].tolist(), gi[ck].tolist(), arr_m[rk, ck].tolist(),
@@ -528,7 +508,7 @@ class ExactPlanner:
         enough = s >= need - _EPS
         if charger:
             first = np.where(enough, a, np.where(need <= 1.0 + _EPS,
-                                                 a + _charge_times(p, rate, s, need), np.inf))
+                                                 a + charge_times(p, rate, s, need), np.inf))
         else:
             first = np.where(enough, a, np.inf)
         d_lo = np.maximum(first, lo - cost_t)
@@ -563,7 +543,7 @@ class ExactPlanner:
         """T's breakpoints (SoC, seconds from empty) on a pad of ``rate``, from planners.energy."""
         got = self._curves.get(rate)
         if got is None:
-            got = self._curves[rate] = _breakpoints(self.profile, rate)
+            got = self._curves[rate] = breakpoints(self.profile, rate)
         return got
 
     # -- the answer ---------------------------------------------------------------------------
@@ -597,64 +577,6 @@ class ExactPlanner:
         soc_end = last[2] - dd * idx.drain(req.payload_kg) / p.speed_mps
         return assemble(self.name, req, [idx.ids[i] for i in path], stops, arrive_s=arrival,
                         flight_s=length / p.speed_mps, soc_arrive=soc_end)
-
-
-def _breakpoints(p: DroneProfile, rate: float) -> tuple[list[float], list[float]]:
-    """T's breakpoints on a pad of ``rate``: SoC 0, cv_knee and 1, and planners.energy's T there."""
-    xs = [0.0, p.cv_knee, 1.0]
-    return xs, [time_from_empty(p, x, rate) for x in xs]
-
-
-def _charge_times(p: DroneProfile, rate: float, soc_from: float, soc_to: np.ndarray) -> np.ndarray:
-    """Vectorised T(soc_to) - T(soc_from) on a pad of ``rate``.
-
-    T is piecewise linear with breakpoints 0, cv_knee and 1, so interpolating planners.energy's
-    own T at those breakpoints is exact and keeps the one energy model the only source.
-    """
-    xs, ts = _breakpoints(p, rate)
-    return np.maximum(np.interp(soc_to, xs, ts) - time_from_empty(p, soc_from, rate), 0.0)
-
-
-def _undominated(
-    p: DroneProfile, good: np.ndarray, arr: np.ndarray, soc: np.ndarray, charger: np.ndarray,
-    rate: np.ndarray,
-) -> np.ndarray:
-    """``good`` without the candidates that another candidate to the same pad dominates.
-
-    Rows are departure kinds, columns pads; the rule is the one of ``_covers``, vectorised.
-    Of two equal candidates the lower row is kept.
-    """
-    xs, ts = _breakpoints(p, 1.0)
-    t_soc = np.interp(np.clip(soc, 0.0, 1.0), xs, ts) / rate  # T_m(soc) on each pad
-    n = len(arr)
-    arr = np.where(good, arr, np.inf)  # a candidate that is not good dominates nothing
-    # All pairs at once: axis 0 the dominating row i, axis 1 the dominated row j, then pads.
-    a_i, a_j = arr[:, None, :], arr[None, :, :]
-    s_i, s_j = soc[:, None, :], soc[None, :, :]
-    with np.errstate(invalid="ignore"):
-        earlier = a_i <= a_j + _DOM
-        more = (s_i >= s_j - _DOM) | (charger & (t_soc[:, None, :] + (a_j - a_i)
-                                                 >= t_soc[None, :, :] - _DOM))
-        tie = (a_i >= a_j - _DOM) & (s_i <= s_j + _DOM)
-    beaten = good[:, None, :] & earlier & more
-    later = np.tril(np.ones((n, n), dtype=bool), -1)[:, :, None]  # i > j: ties keep row j
-    beaten &= ~(later & tie)
-    beaten &= ~np.eye(n, dtype=bool)[:, :, None]
-    out: np.ndarray = good & ~beaten.any(axis=0)
-    return out
-
-
-def _covers(p: DroneProfile, charges: bool, rate: float, a1: float, s1: float, a2: float,
-            s2: float) -> bool:
-    """Whether touchdown (a1, s1) dominates (a2, s2) at one pad, in one gap, with a1 <= a2.
-
-    The first can stay landed from a1 to a2, charging, and then has at least s2.
-    """
-    if s1 >= s2 - _DOM:
-        return True
-    if not charges:
-        return False
-    return soc_after_charge(p, s1, a2 - a1, rate) >= s2 - _DOM
 
 
 @register("exact", "reference optimum: label-setting A* over (node, time, SoC), exact CC-CV")
