@@ -27,23 +27,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from planners.energy import DroneProfile
-from planners.matrix import HEADER, Cell, CellStats, row_cells, run_cell
+from planners.matrix import DRONES, HEADER, Cell, CellStats, row_cells, run_cell
 
-DRONES: dict[str, tuple[DroneProfile, float]] = {  # profile, largest payload (kg)
-    "fast-charge": (DroneProfile(
-        name="fast-charge", speed_mps=15.0, mass_kg=5.0, width_m=1.0, drain_per_s=0.006,
-        stop_s=15.0, stop_soc=0.01, reserve=0.15, charge_per_s=0.02, cv_knee=0.8,
-        cv_slow=0.5), 1.0),
-    "slow-charge": (DroneProfile(
-        name="slow-charge", speed_mps=10.0, mass_kg=2.0, width_m=1.0, drain_per_s=0.01,
-        stop_s=25.0, stop_soc=0.02, reserve=0.15, charge_per_s=0.004, cv_knee=0.8,
-        cv_slow=0.4), 2.5),
-    "heavy-lift": (DroneProfile(
-        name="heavy-lift", speed_mps=10.0, mass_kg=25.0, width_m=2.0, drain_per_s=1 / 900,
-        stop_s=30.0, stop_soc=0.01, reserve=0.2, charge_per_s=0.0025, cv_knee=0.9,
-        cv_slow=0.3), 10.0),
-}
 WIDTH_M = 2.0  # the widest drone's: one network per city serves every drone
 
 

@@ -200,3 +200,6 @@ def _print_plan(plan: Any) -> None:
     console.print(f"flight {plan.flight_s:.1f} s, charge {plan.charge_s:.1f} s, wait "
                   f"{plan.wait_s:.1f} s, {len(plan.stops)} stop(s); solved in "
                   f"{plan.solve_ms:.1f} ms")
+    if getattr(plan, "fallback", None):
+        console.print(f"(planned by the {plan.fallback} fallback: the {plan.planner} candidate "
+                      "stage found no schedule)")

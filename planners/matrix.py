@@ -33,6 +33,24 @@ from planners.verify import verify
 
 Tick = Callable[[], None]
 
+# The matrix's drone families, each with its largest payload (kg): a fast-charging one, issue
+# 13's slow-charging quadcopter (drains 1 %/s, charges 0.4 %/s CC-CV, 25 s per stop, up to
+# 2.5 kg) and a heavy-lift airframe. Illustrative figures, not a vendor's.
+DRONES: dict[str, tuple[DroneProfile, float]] = {  # profile, largest payload (kg)
+    "fast-charge": (DroneProfile(
+        name="fast-charge", speed_mps=15.0, mass_kg=5.0, width_m=1.0, drain_per_s=0.006,
+        stop_s=15.0, stop_soc=0.01, reserve=0.15, charge_per_s=0.02, cv_knee=0.8,
+        cv_slow=0.5), 1.0),
+    "slow-charge": (DroneProfile(
+        name="slow-charge", speed_mps=10.0, mass_kg=2.0, width_m=1.0, drain_per_s=0.01,
+        stop_s=25.0, stop_soc=0.02, reserve=0.15, charge_per_s=0.004, cv_knee=0.8,
+        cv_slow=0.4), 2.5),
+    "heavy-lift": (DroneProfile(
+        name="heavy-lift", speed_mps=10.0, mass_kg=25.0, width_m=2.0, drain_per_s=1 / 900,
+        stop_s=30.0, stop_soc=0.01, reserve=0.2, charge_per_s=0.0025, cv_knee=0.9,
+        cv_slow=0.3), 10.0),
+}
+
 
 @dataclass(frozen=True, slots=True)
 class Cell:
@@ -165,5 +183,5 @@ def markdown(rows: Sequence[CellStats]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["HEADER", "Cell", "CellStats", "cell_requests", "markdown", "pct", "row_cells",
+__all__ = ["DRONES", "HEADER", "Cell", "CellStats", "cell_requests", "markdown", "pct", "row_cells",
            "run_cell"]

@@ -316,3 +316,46 @@ def test_one_planner_of_each_back_end_plans_from_four_threads_at_once() -> None:
         assert sum(isinstance(w, Plan) for w in serial) > len(reqs) // 2
         if name == "mixed":
             assert lp_used >= 5  # the LP ran in the threads, not only the stop DP
+
+
+@pytest.fixture(scope="module")
+def small_cities() -> dict[int, nx.Graph]:
+    """Two small seeded synthetic cities, built at the widest matrix drone's width."""
+    from maps.network import build_network
+    from maps.synth import synth_city
+
+    out = {}
+    for n in (60, 120):
+        city = synth_city(n, seed=n)
+        out[n] = build_network(city, width_m=2.0, max_range_m=city.max_range_m)
+    return out
+
+
+@pytest.mark.slow
+def test_mixed_never_misses_a_delivery_exact_plans_across_the_matrix(
+        small_cities: dict[int, nx.Graph]) -> None:
+    # The matrix on small cities: three drone families, 0/10/30 % busy pads, starting SoC
+    # 0.35-1, 2,160 seeded requests. Wherever exact has a plan, mixed has one too (its
+    # candidate stage, or exact as the last resort, marked so); every plan passes the checker.
+    from planners.matrix import DRONES, Cell, cell_requests
+
+    total = fallbacks = 0
+    for n, g0 in small_cities.items():
+        for drone, (profile, payload) in DRONES.items():
+            for busy in (0.0, 0.1, 0.3):
+                cell = Cell(f"synth-{n}", g0, profile, busy, payload, requests=120,
+                            seed=n + int(100 * busy))
+                g, reqs = cell_requests(cell)
+                mixed, exact = MixedPlanner(g, profile), ExactPlanner(g, profile)
+                for r in reqs:
+                    want, got = exact.plan(r), mixed.plan(r)
+                    total += 1
+                    if isinstance(got, Plan):
+                        assert verify(got, g, profile, r) == [], (drone, busy, r)
+                        assert got.planner == "mixed"
+                        fallbacks += got.fallback == "exact"
+                    if isinstance(want, Plan):
+                        assert isinstance(got, Plan), (drone, busy, r, got)
+                        assert got.arrive_s >= want.arrive_s * (1 - 1e-6) - 1e-6
+    assert total == 2160
+    assert fallbacks > 0  # the candidate stage alone misses some: the last resort is needed
