@@ -354,6 +354,8 @@ def test_mixed_never_misses_a_delivery_exact_plans_across_the_matrix(
                         assert verify(got, g, profile, r) == [], (drone, busy, r)
                         assert got.planner == "mixed"
                         fallbacks += got.fallback == "exact"
+                        # the optional plan-JSON field says which stage planned it
+                        assert got.to_json().get("fallback") == got.fallback
                     if isinstance(want, Plan):
                         assert isinstance(got, Plan), (drone, busy, r, got)
                         assert got.arrive_s >= want.arrive_s * (1 - 1e-6) - 1e-6
