@@ -76,7 +76,7 @@ that finds an arrival below B has found the optimum, and one that finds none has
 no plan beats B.
 
 Which bounds. First trial bounds just above a floor on the trip (h at the source over the
-largest trial's subnetwork): 3 %, 8 % and 20 % above it, all on that one subnetwork
+largest trial's subnetwork): 8 % and 20 % above it, both on that one subnetwork
 (``trials``); most requests end in the first, on a subnetwork of a few hundred rooftops. If
 none does, the earliest arrival a trial found (a real plan) bounds the last search; if none
 found any, incumbents: the ``paper`` heuristic's plan, then the same search with the
@@ -148,7 +148,7 @@ class ExactPlanner:
     def __init__(
         self, graph: Any, profile: DroneProfile, *, max_labels: int = 2_000_000,
         upper_bound: bool = True, weight: float = 1.5, subnetwork: float = 0.5,
-        trials: tuple[float, ...] = (0.03, 0.08, 0.2),
+        trials: tuple[float, ...] = (0.08, 0.2),
     ) -> None:
         self.idx: NetworkIndex = network_index(graph, profile)
         self.profile = profile
@@ -329,17 +329,20 @@ class ExactPlanner:
             else np.where(fly + reserve > 1.0, np.inf, 0.0)
         flight_left = dxyz / speed
 
+        # The three landing counts k, k + 1, k + 2 as one leading axis, computed once.
+        k3 = more[None, :] + np.array([[0.0], [1.0], [2.0]])
+        need3 = fly + reserve + k3 * p.stop_soc
+        cap3 = k3 * max(knee - reserve, 0.0)
+        stop3 = k3 * p.stop_s
+
         def hv(nodes: np.ndarray, soc: np.ndarray) -> np.ndarray:
-            f_n, m_n = fly[nodes], more[nodes]
-            cc_here = np.maximum(knee - soc, 0.0)
-            best_t = np.full(np.broadcast_shapes(f_n.shape, np.shape(soc)), INF)
-            for extra in (0.0, 1.0, 2.0):
-                k = m_n + extra
-                need = np.maximum(f_n + reserve + k * p.stop_soc - soc, 0.0)
-                cc = np.minimum(need, cc_here + k * max(knee - reserve, 0.0))
-                t = k * p.stop_s + cc * inv_rate + (need - cc) * inv_cv
-                best_t = np.minimum(best_t, np.where(need > 0, t, k * p.stop_s))
-            out = flight_left[nodes] + best_t
+            soc = np.asarray(soc)
+            shape = (3,) + (1,) * (soc.ndim - 1) + (len(nodes),) if soc.ndim else (3, len(nodes))
+            k_s = stop3[:, nodes].reshape(shape)
+            need = np.maximum(need3[:, nodes].reshape(shape) - soc, 0.0)
+            cc = np.minimum(need, np.maximum(knee - soc, 0.0) + cap3[:, nodes].reshape(shape))
+            t = k_s + cc * inv_rate + (need - cc) * inv_cv
+            out = flight_left[nodes] + np.where(need > 0, t, k_s).min(axis=0)
             return np.where(np.isnan(out), INF, out)  # 0 x inf: no charger anywhere
 
         def alive(arr: np.ndarray, hval: np.ndarray) -> np.ndarray:

@@ -9,6 +9,7 @@ breakpoints 0, cv_knee and 1, taken from planners.energy, so interpolating it is
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -56,12 +57,17 @@ def undominated(
         more = (s_i >= s_j - _DOM) | (charger & (t_soc[:, None, :] + (a_j - a_i)
                                                  >= t_soc[None, :, :] - _DOM))
         tie = (a_i >= a_j - _DOM) & (s_i <= s_j + _DOM)
-    beaten = good[:, None, :] & earlier & more
-    later = np.tril(np.ones((n, n), dtype=bool), -1)[:, :, None]  # i > j: ties keep row j
-    beaten &= ~(later & tie)
-    beaten &= ~np.eye(n, dtype=bool)[:, :, None]
+    later, other = _masks(n)
+    beaten = good[:, None, :] & earlier & more & other & ~(later & tie)
     out: np.ndarray = good & ~beaten.any(axis=0)
     return out
+
+
+@functools.cache
+def _masks(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """For ``n`` rows: i > j (ties keep the lower row j) and i != j, as (n, n, 1) masks."""
+    later = np.tril(np.ones((n, n), dtype=bool), -1)[:, :, None]
+    return later, ~np.eye(n, dtype=bool)[:, :, None]
 
 
 def covers(p: DroneProfile, charges: bool, rate: float, a1: float, s1: float, a2: float,
