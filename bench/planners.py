@@ -55,7 +55,7 @@ def print_table(rows: list[CellStats]) -> None:
     cells = [HEADER, *[row_cells(s) for s in rows]]
     widths = [max(len(c[i]) for c in cells) for i in range(len(HEADER))]
     for k, c in enumerate(cells):
-        print("  ".join(x.ljust(w) if i < 4 else x.rjust(w)
+        print("  ".join(x.ljust(w) if i < 5 else x.rjust(w)
                         for i, (x, w) in enumerate(zip(c, widths, strict=True))))
         if k == 0:
             print("  ".join("-" * w for w in widths))

@@ -60,7 +60,7 @@ class Cell:
     graph: nx.Graph
     profile: DroneProfile
     busy_fraction: float
-    max_payload_kg: float
+    max_payload_kg: float | None  # None: a quarter of the airframe mass
     soc_low: float = 0.35
     requests: int = 100
     seed: int = 1
@@ -73,6 +73,7 @@ class CellStats:
     city: str
     drone: str
     busy_fraction: float
+    soc_low: float
     planner: str
     requests: int
     median_ms: float
@@ -109,8 +110,11 @@ def pct(xs: Sequence[float], q: float) -> float:
 
 def run_cell(cell: Cell, planners: Sequence[str], *, tick: Tick | None = None) -> list[CellStats]:
     """Every back-end of ``planners`` on every request of ``cell``; ``exact`` is the reference
-    for gaps and misses when it is among them. ``tick`` is called once per planned request."""
+    for gaps and misses when it is among them. ``tick`` is called once per planned request.
+    A back-end that refuses the network (its ``refusal``) is left out of the rows."""
     g, reqs = cell_requests(cell)
+    planners = [n for n in planners
+                if not getattr(make_planner(n, g, cell.profile), "refusal", None)]
     trips: dict[str, list[float | None]] = {}
     times: dict[str, list[float]] = {}
     bad: dict[str, int] = {}
@@ -153,7 +157,7 @@ def run_cell(cell: Cell, planners: Sequence[str], *, tick: Tick | None = None) -
         ms = times[name]
         rows.append(CellStats(
             city=cell.city, drone=cell.profile.name, busy_fraction=cell.busy_fraction,
-            planner=name, requests=len(reqs), median_ms=statistics.median(ms),
+            soc_low=cell.soc_low, planner=name, requests=len(reqs), median_ms=statistics.median(ms),
             p95_ms=pct(ms, 0.95), max_ms=max(ms),
             solved=sum(t is not None for t in out) / len(out), misses=misses,
             violations=bad[name], mean_gap=statistics.fmean(gaps) if gaps else None,
@@ -161,7 +165,7 @@ def run_cell(cell: Cell, planners: Sequence[str], *, tick: Tick | None = None) -
     return rows
 
 
-HEADER = ("city", "drone", "busy", "back-end", "median ms", "p95 ms", "max ms", "solved",
+HEADER = ("city", "drone", "busy", "SoC", "back-end", "median ms", "p95 ms", "max ms", "solved",
           "missed", "bad", "mean gap", "max gap")
 
 
@@ -171,9 +175,9 @@ def row_cells(s: CellStats) -> tuple[str, ...]:
     def gap(x: float | None) -> str:
         return "-" if x is None or math.isnan(x) else f"{100 * x:.2f}%"
 
-    return (s.city, s.drone, f"{100 * s.busy_fraction:.0f}%", s.planner, f"{s.median_ms:.1f}",
-            f"{s.p95_ms:.1f}", f"{s.max_ms:.1f}", f"{100 * s.solved:.1f}%", str(s.misses),
-            str(s.violations), gap(s.mean_gap), gap(s.max_gap))
+    return (s.city, s.drone, f"{100 * s.busy_fraction:.0f}%", f"{s.soc_low:g}-1", s.planner,
+            f"{s.median_ms:.1f}", f"{s.p95_ms:.1f}", f"{s.max_ms:.1f}", f"{100 * s.solved:.1f}%",
+            str(s.misses), str(s.violations), gap(s.mean_gap), gap(s.max_gap))
 
 
 def markdown(rows: Sequence[CellStats]) -> str:

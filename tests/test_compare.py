@@ -128,3 +128,45 @@ def test_every_back_end_delivers_in_place_when_source_is_destination() -> None:
         assert out.path == (node,) and out.stops == (), b.name
         assert out.arrive_s == 40.0 and out.flight_s == 0.0, b.name
         assert out.soc_arrive == 0.6, b.name
+
+
+def test_compare_matrix_json_has_every_cell_and_back_end(capsys: pytest.CaptureFixture[str]
+                                                         ) -> None:
+    code = main(["compare", "--matrix", "--map", "testbed", "--requests", "8", "--seed", "2",
+                 "--planners", "exact,mixed,paper", "--busy", "0,0.3", "--soc-low", "0.4,1",
+                 "--json"])
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["map"] == "testbed" and doc["requests"] == 8
+    cells = doc["cells"]
+    assert len(cells) == 2 * 2 * 3
+    assert {(c["busy_fraction"], c["soc_low"]) for c in cells} == {
+        (0.0, 0.4), (0.0, 1.0), (0.3, 0.4), (0.3, 1.0)}
+    for c in cells:
+        assert c["requests"] == 8 and c["violations"] == 0
+        assert c["median_ms"] <= c["p95_ms"] <= c["max_ms"]
+        if c["planner"] in ("exact", "mixed"):  # mixed falls back on exact: never a miss
+            assert c["misses"] == 0
+        if c["planner"] == "exact":
+            assert c["max_gap"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_compare_matrix_leaves_out_a_refusing_back_end(capsys: pytest.CaptureFixture[str]
+                                                       ) -> None:
+    assert main(["compare", "--matrix", "--requests", "2", "--planners", "mixed,milp",
+                 "--busy", "0", "--soc-low", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "mixed" in out and "refused this map: milp" in out
+
+
+@pytest.mark.parametrize(("argv", "culprit"), [
+    (["--busy", "0,1.5"], "--busy"),
+    (["--busy", "half"], "--busy"),
+    (["--soc-low", "0"], "--soc-low"),
+    (["--max-payload", "-1"], "--max-payload"),
+])
+def test_compare_matrix_bad_input_exits_2_naming_the_option(
+        argv: list[str], culprit: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["compare", "--matrix", "--map", "testbed", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert culprit in err and len(err.splitlines()) == 1
