@@ -85,12 +85,13 @@ def _build_lp(k: int) -> _LP:
 
 
 class LevelSolver:
-    """The compiled LPs of one planner, one per bucket of stop counts, safe to share.
+    """Compiled LPs, one per bucket of stop counts, safe to share between threads.
 
-    Each planner owns one (no module-global state): a compiled cvxpy problem holds its
-    parameter values and OSQP's warm start, so two solves on it at once would read each other's
-    data. A lock serialises the solves of one solver (setting the parameters, solving, reading
-    the variables), so one planner may be called from several threads.
+    A compiled cvxpy problem holds its parameter values and OSQP's warm start, so two solves on
+    it at once would read each other's data. A lock serialises the solves of one solver
+    (setting the parameters, solving, reading the variables), so planners in several threads
+    may share one: ``SHARED`` is the process's, which every ``mixed`` planner uses unless given
+    its own, so a problem is compiled (a few hundred ms) once per process, not once per planner.
     """
 
     def __init__(self) -> None:
@@ -119,6 +120,9 @@ class LevelSolver:
         with self._lock:
             return solve_levels(graph, profile, request, data, stops, lp=self._lp_for(len(stops)),
                                 lower=lower, upper=upper, cv_mode=cv_mode)
+
+
+SHARED = LevelSolver()
 
 
 def solve_levels(
@@ -234,4 +238,4 @@ def repair_waits(
 
 
 
-__all__ = ["LevelSolver", "repair_waits", "solve_levels"]
+__all__ = ["SHARED", "LevelSolver", "repair_waits", "solve_levels"]

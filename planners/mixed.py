@@ -32,9 +32,10 @@ How it plans a request (the plan semantics of docs/plans.md):
 3. **Levels and times (continuous part, the LP).** For the chosen stops a cvxpy LP
    (planners.levels) picks the CC and CV charge amounts at each stop, the waits and hence every
    touchdown and lift-off time, minimising the arrival time; it is compiled once per bucket of
-   stop counts and re-solved warm with OSQP, in a ``LevelSolver`` each planner owns (locked,
-   so one planner may plan from several threads). The stop DP and the detour DP live in
-   planners.stops, the path arrays and the timeline walk in planners.timeline.
+   stop counts and re-solved warm with OSQP, in a ``LevelSolver`` (the process's shared one
+   unless the planner is given its own; locked, so planners may plan from several threads).
+   The stop DP and the detour DP live in planners.stops, the path arrays and the timeline walk
+   in planners.timeline.
 4. **Busy windows (candidate stage).** Each stop's landed interval is checked against its pad's
    windows. A conflict branches on the side of the window (lift off before it: a bound on the
    departure; touch down after it: a bound on the arrival, met by waiting at an earlier stop),
@@ -66,7 +67,7 @@ import networkx as nx
 import numpy as np
 
 from planners.energy import DroneProfile, flight_soc
-from planners.levels import LevelSolver, repair_waits
+from planners.levels import SHARED, LevelSolver, repair_waits
 from planners.plan import Plan, PlanResult, Request
 from planners.registry import register
 from planners.stops import choose_stops, detour_path
@@ -104,7 +105,7 @@ class MixedPlanner:
     _max_rate: float = field(init=False, repr=False)
     _csr_cache: Any = field(default=None, init=False, repr=False)
     _dst_cache: Any = field(default=None, init=False, repr=False)
-    _levels: LevelSolver = field(default_factory=LevelSolver, init=False, repr=False)
+    levels: LevelSolver = field(default=SHARED, repr=False)  # the LPs (shared, locked)
     _exact: Any = field(default=None, init=False, repr=False)
     _adj: dict[str, set[str]] = field(init=False, repr=False)
 
@@ -257,7 +258,7 @@ class MixedPlanner:
             _, _, stops, lower, upper = queue.pop(0)
             budget[0] -= 1
             arr_modes = self._cv_modes(request, data, stops)
-            sched = self._levels.solve(G, prof, request, data, stops, lower=lower, upper=upper,
+            sched = self.levels.solve(G, prof, request, data, stops, lower=lower, upper=upper,
                                  cv_mode=arr_modes)
             if sched is None:
                 continue
