@@ -129,7 +129,6 @@ class _Label:
     parent: int  # label id, -1 for the root
     dep: float  # lift-off time chosen at the parent
     dep_soc: float  # SoC at lift-off from the parent
-    dead: bool = False
 
 
 class ExactPlanner:
@@ -371,56 +370,59 @@ class ExactPlanner:
         best = INF
         best_end: tuple[int, float, float] | None = None  # (label, lift-off, SoC) into dest
 
-        labels: list[_Label] = [_Label(src, 0, req.depart_s, req.soc, -1, 0.0, 0.0)]
+        # Labels are made when popped (lazily): a push is only a heap entry, and dominance is
+        # checked at the pop against the labels already expanded at that pad and gap. An entry
+        # that a later-popped one would dominate may be expanded first, which costs work but
+        # never a plan; most entries are never popped (their f is above the optimum), so
+        # checking them on push was most of the cost.
+        labels: list[_Label] = []
         front: dict[tuple[int, int], list[int]] = {}
-        heap: list[tuple[float, float, float, int]] = [(req.depart_s + weight * h(src, req.soc),
-                                                        -req.depart_s, -req.soc, 0)]
+        Entry = tuple[float, float, float, int, int, int, float, float, int, float, float]
+        heap: list[Entry] = [(req.depart_s + weight * h(src, req.soc), -req.depart_s, -req.soc,
+                              0, src, 0, req.depart_s, req.soc, -1, 0.0, 0.0)]
+        pushed = 0
 
         def push(node: int, gap: int, arrive: float, soc: float, parent: int, dep: float,
-                 dep_soc: float, f: float | None = None) -> None:
-            if f is None:
-                f = arrive + h(node, soc)
+                 dep_soc: float, f: float) -> None:
+            nonlocal pushed
             key_f = arrive + weight * (f - arrive)  # the priority
             if key_f >= best or f >= bound:
                 return
-            key = (node, gap)
-            ids = front.setdefault(key, [])
-            keep: list[int] = []
+            pushed += 1
+            heapq.heappush(heap, (key_f, -arrive, -soc, pushed, node, gap, arrive, soc, parent,
+                                  dep, dep_soc))
+
+        def admit(node: int, gap: int, arrive: float, soc: float) -> bool:
+            """Whether no expanded label at this pad and gap dominates this touchdown."""
             charges = bool(idx.charger[node])
             rate = float(idx.rate[node])
-            for k in ids:
+            for k in front.get((node, gap), ()):
                 other = labels[k]
                 if other.arrive <= arrive + _DOM and covers(p, charges, rate, other.arrive,
-                                                             other.soc, arrive, soc):
-                    return
-                if arrive <= other.arrive + _DOM and covers(p, charges, rate, arrive, soc,
-                                                             other.arrive, other.soc):
-                    other.dead = True
-                else:
-                    keep.append(k)
-            labels.append(_Label(node, gap, arrive, soc, parent, dep, dep_soc))
-            keep.append(len(labels) - 1)
-            front[key] = keep
-            heapq.heappush(heap, (key_f, -arrive, -soc, len(labels) - 1))
+                                                            other.soc, arrive, soc):
+                    return False
+            return True
 
         while heap:
-            f, _, _, lid = heapq.heappop(heap)
+            f, _, _, _, v, gap, a, s, parent, dep0, dep_soc0 = heapq.heappop(heap)
             if f >= best:
                 break
-            lab = labels[lid]
-            if lab.dead:
+            if parent >= 0 and not admit(v, gap, a, s):
                 continue
-            if len(labels) > self.max_labels:
+            if pushed > self.max_labels:
                 msg = (f"exact search gave up after {self.max_labels} labels; raise max_labels "
                        f"or use another planner")
                 return Infeasible(planner=self.name, reason=msg)
-            root = lab.parent < 0
-            v = lab.node
+            lid = len(labels)
+            lab = _Label(v, gap, a, s, parent, dep0, dep_soc0)
+            labels.append(lab)
+            if parent >= 0:  # the root cannot wait or charge: it dominates no landing there
+                front.setdefault((v, gap), []).append(lid)
+            root = parent < 0
             table = reach(v)
             charger = bool(idx.charger[v]) and not root
             rate = float(idx.rate[v])
-            g1 = INF if root else idx.gaps[v][lab.gap][1]
-            a, s = lab.arrive, lab.soc
+            g1 = INF if root else idx.gaps[v][gap][1]
 
             # Straight to the destination, charging just enough.
             dd = table.distance_to(dst)
