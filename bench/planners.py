@@ -61,6 +61,24 @@ def print_table(rows: list[CellStats]) -> None:
             print("  ".join("-" * w for w in widths))
 
 
+def condensed(rows: list[CellStats]) -> str:
+    """One Markdown row per cell: each back-end's median/p95/max ms, misses and mean gap."""
+    by: dict[tuple[str, str, float], dict[str, CellStats]] = {}
+    for r in rows:
+        by.setdefault((r.city, r.drone, r.busy_fraction), {})[r.planner] = r
+    names = list(dict.fromkeys(r.planner for r in rows))
+    head = ["city", "drone", "busy"] + [f"{n} ms (med / p95 / max)" for n in names] + [
+        f"{n} missed, gap" for n in names if n != "exact"]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for (c, d, b), cell in by.items():
+        ms = [f"{cell[n].median_ms:.1f} / {cell[n].p95_ms:.1f} / {cell[n].max_ms:.1f}"
+              for n in names]
+        gaps = [f"{cell[n].misses}, {round(100 * (cell[n].mean_gap or 0.0), 2) + 0.0:.2f}%"
+                for n in names if n != "exact"]
+        out.append("| " + " | ".join([c, d, f"{100 * b:.0f}%", *ms, *gaps]) + " |")
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a smaller sample (20 per cell)")
@@ -71,6 +89,7 @@ def main() -> None:
     ap.add_argument("--planners", default="exact,mixed,paper")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--markdown", action="store_true", help="also print one row per cell")
     ap.add_argument("--repro", action="store_true", help="the issue's 200-building cell")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/skyway-bench"),
                     help="where built networks are pickled ('' for none)")
@@ -103,6 +122,9 @@ def main() -> None:
     else:
         print(f"\n{len(plan)} cells x {n_req} requests, {time.perf_counter() - t0:.0f} s\n")
         print_table(rows)
+        if args.markdown:
+            print()
+            print(condensed(rows))
 
 
 if __name__ == "__main__":

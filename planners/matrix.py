@@ -173,7 +173,7 @@ def row_cells(s: CellStats) -> tuple[str, ...]:
     """One table row's cells, as text."""
 
     def gap(x: float | None) -> str:
-        return "-" if x is None or math.isnan(x) else f"{100 * x:.2f}%"
+        return "-" if x is None or math.isnan(x) else f"{round(100 * x, 2) + 0.0:.2f}%"
 
     return (s.city, s.drone, f"{100 * s.busy_fraction:.0f}%", f"{s.soc_low:g}-1", s.planner,
             f"{s.median_ms:.1f}", f"{s.p95_ms:.1f}", f"{s.max_ms:.1f}", f"{100 * s.solved:.1f}%",
