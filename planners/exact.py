@@ -56,12 +56,14 @@ distance left, plus the landings a full battery there cannot avoid on it (k of t
 ``stop_s``), plus the charging of the SoC still missing (that distance's energy, the reserve
 and k x ``stop_soc``, minus s) at the fastest pad rate of the network: in CC only up to the
 knee (from s here, from the reserve at each of the k later stops), the rest at the CV rate; the
-minimum over k, k + 1 and k + 2 landings is taken, since one more stop can buy more CC
-charging. The distance left is the shortest path to the destination over the network the
-search flies on (the issue's straight line is its floor, and all the weighted pass uses):
-every completion flies at least that far. Every term is at most what any completion spends, so
-h is admissible. The search stops when the best arrival found is no later than the smallest
-a + h left (A* optimality with an admissible h; labels are never closed, only dominated).
+minimum over every number of landings from k up is taken, since more stops can buy more CC
+charging: that time is convex in the count, so k, k + 1, k + 2 and the two counts next to its
+kink (where the CC room covers the SoC missing) hold the minimum. The distance left is the
+shortest path to the destination over the network the search flies on (never less than the
+straight line, all the weighted pass uses): every completion flies at least that far. Every
+term is at most what any completion spends, so h is admissible. The search stops when the
+best arrival found is no later than the smallest a + h left (A* optimality with an admissible
+h; labels are never closed, only dominated).
 
 Bounds. A search may be given a bound B and then drops every label whose a + h >= B, and every
 rooftop that no plan arriving before B can fly over or land on: a plan flying over x flies at
@@ -328,20 +330,24 @@ class ExactPlanner:
             else np.where(fly + reserve > 1.0, np.inf, 0.0)
         flight_left = dxyz / speed
 
-        # The three landing counts k, k + 1, k + 2 as one leading axis, computed once.
-        k3 = more[None, :] + np.array([[0.0], [1.0], [2.0]])
-        need3 = fly + reserve + k3 * p.stop_soc
-        cap3 = k3 * max(knee - reserve, 0.0)
-        stop3 = k3 * p.stop_s
+        cc_stop = max(knee - reserve, 0.0)
+        # The charging time is convex in the landings k (module docstring): the candidates are
+        # more, more + 1, more + 2 and floor/ceil of the kink k* (never below more).
+        gain = cc_stop - p.stop_soc
 
         def hv(nodes: np.ndarray, soc: np.ndarray) -> np.ndarray:
             soc = np.asarray(soc)
-            shape = (3,) + (1,) * (soc.ndim - 1) + (len(nodes),) if soc.ndim else (3, len(nodes))
-            k_s = stop3[:, nodes].reshape(shape)
-            need = np.maximum(need3[:, nodes].reshape(shape) - soc, 0.0)
-            cc = np.minimum(need, np.maximum(knee - soc, 0.0) + cap3[:, nodes].reshape(shape))
-            t = k_s + cc * inv_rate + (need - cc) * inv_cv
-            out = flight_left[nodes] + np.where(need > 0, t, k_s).min(axis=0)
+            f_n, m_n = fly[nodes], more[nodes]
+            cc_here = np.maximum(knee - soc, 0.0)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                kink = (f_n + reserve - soc - cc_here) / gain if gain > 0 else m_n + 0 * soc
+                ks = np.stack(np.broadcast_arrays(
+                    m_n, m_n + 1.0, m_n + 2.0, np.maximum(np.floor(kink), m_n),
+                    np.maximum(np.ceil(kink), m_n)))
+                need = np.maximum(f_n + reserve + ks * p.stop_soc - soc, 0.0)
+                cc = np.minimum(need, cc_here + ks * cc_stop)
+                t = ks * p.stop_s + cc * inv_rate + (need - cc) * inv_cv
+                out = flight_left[nodes] + np.where(need > 0, t, ks * p.stop_s).min(axis=0)
             return np.where(np.isnan(out), INF, out)  # 0 x inf: no charger anywhere
 
         def alive(arr: np.ndarray, hval: np.ndarray) -> np.ndarray:
@@ -349,14 +355,17 @@ class ExactPlanner:
             return (arr + weight * hval < best) & (arr + hval < bound)
 
         fly_l, more_l, left_l = fly.tolist(), more.tolist(), flight_left.tolist()
-        cc_stop = max(knee - reserve, 0.0)
 
         def h(node: int, soc: float) -> float:
             """``hv`` for one label, in plain floats (the busy-pad path calls it per label)."""
             cc_here = max(knee - soc, 0.0)
             best_t = INF
-            for extra in (0.0, 1.0, 2.0):
-                k = more_l[node] + extra
+            m = more_l[node]
+            ks = [m, m + 1.0, m + 2.0]
+            if gain > 0 and math.isfinite(fly_l[node]):
+                kink = (fly_l[node] + reserve - soc - cc_here) / gain
+                ks += [max(math.floor(kink), m), max(math.ceil(kink), m)]
+            for k in ks:
                 need = max(fly_l[node] + reserve + k * p.stop_soc - soc, 0.0)
                 if need <= 0:
                     t = k * p.stop_s
@@ -370,11 +379,8 @@ class ExactPlanner:
         best = INF
         best_end: tuple[int, float, float] | None = None  # (label, lift-off, SoC) into dest
 
-        # Labels are made when popped (lazily): a push is only a heap entry, and dominance is
-        # checked at the pop against the labels already expanded at that pad and gap. An entry
-        # that a later-popped one would dominate may be expanded first, which costs work but
-        # never a plan; most entries are never popped (their f is above the optimum), so
-        # checking them on push was most of the cost.
+        # Labels are made when popped: a push is a heap entry, checked for dominance at the pop
+        # against the labels expanded at that pad and gap (most entries are never popped).
         labels: list[_Label] = []
         front: dict[tuple[int, int], list[int]] = {}
         Entry = tuple[float, float, float, int, int, int, float, float, int, float, float]

@@ -102,7 +102,12 @@ def trip_floor(p: DroneProfile, req: Request, length: float, drain: float,
     inv_cc = 1.0 / max_rate if max_rate > 0 else math.inf
     cc_here, cc_stop = max(p.cv_knee - req.soc, 0.0), max(p.cv_knee - p.reserve, 0.0)
     best = math.inf
-    for k in (k0, k0 + 1, k0 + 2) if short > 0 else (0,):
+    ks = [k0, k0 + 1, k0 + 2] if short > 0 else [0]
+    gain = cc_stop - p.stop_soc  # the cost is convex in k: also try both sides of its kink
+    if short > 0 and gain > 0:
+        kink = (fly + p.reserve - req.soc - cc_here) / gain
+        ks += [max(math.floor(kink), k0), max(math.ceil(kink), k0)]
+    for k in ks:
         deficit = max(fly + p.reserve + k * p.stop_soc - req.soc, 0.0)
         cc = min(deficit, cc_here + k * cc_stop)
         charge = cc * inv_cc + (deficit - cc) * inv_cc / p.cv_slow if deficit > 0 else 0.0

@@ -413,3 +413,23 @@ def test_synthetic_city_trials_use_small_subnetworks() -> None:
             reach, _ = fast._reach_for(req, src, dst, a.arrive_s * 1.03)
             small += reach != fast.idx.reach  # a subnetwork, not the full tables
     assert small >= 10
+
+
+def test_h_stays_admissible_when_many_more_stops_than_the_minimum_pay() -> None:
+    # CV charging ten times slower than CC and cheap landings: the fastest plan charges only in
+    # CC (0.1 -> 0.5 at each stop), so it lands 7 times where 3 full batteries would do. The
+    # search's bound must consider that many landings; when it tried only the fewest + 2, it
+    # overestimated, pruned this plan and returned one a second later (worse than mixed's).
+    prof = DroneProfile(name="slow-cv", speed_mps=10.0, mass_kg=1.0, width_m=0.5,
+                        drain_per_s=0.01, stop_s=1.0, stop_soc=0.0, reserve=0.1,
+                        charge_per_s=0.01, cv_knee=0.5, cv_slow=0.1)
+    names = [f"p{i:02d}" for i in range(21)]
+    g = line(150.0, names)  # 3,000 m: 300 s of flight, 2.1 SoC to charge, at best 210 s in CC
+    req = Request(names[0], names[-1])
+    ex = ExactPlanner(g, prof).plan(req)
+    mixed = make_planner("mixed", g, prof).plan(req)
+    assert isinstance(ex, Plan) and isinstance(mixed, Plan)
+    assert verify(ex, g, prof, req) == []
+    assert ex.arrive_s == pytest.approx(300.0 + 210.0 + len(ex.stops) * 1.0)
+    assert ex.arrive_s == pytest.approx(517.0)
+    assert ex.arrive_s <= mixed.arrive_s + 1e-6
