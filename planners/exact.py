@@ -341,9 +341,9 @@ class ExactPlanner:
             cc_here = np.maximum(knee - soc, 0.0)
             with np.errstate(invalid="ignore", divide="ignore"):
                 kink = (f_n + reserve - soc - cc_here) / gain if gain > 0 else m_n + 0 * soc
-                ks = np.stack(np.broadcast_arrays(
-                    m_n, m_n + 1.0, m_n + 2.0, np.maximum(np.floor(kink), m_n),
-                    np.maximum(np.ceil(kink), m_n)))
+                ks = np.empty((5, *np.broadcast_shapes(m_n.shape, soc.shape)))
+                ks[0], ks[1], ks[2] = m_n, m_n + 1.0, m_n + 2.0
+                ks[3], ks[4] = np.maximum(np.floor(kink), m_n), np.maximum(np.ceil(kink), m_n)
                 need = np.maximum(f_n + reserve + ks * p.stop_soc - soc, 0.0)
                 cc = np.minimum(need, cc_here + ks * cc_stop)
                 t = ks * p.stop_s + cc * inv_rate + (need - cc) * inv_cv
