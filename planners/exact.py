@@ -1,7 +1,7 @@
 """Back-end ``exact``: the reference optimum, a label-setting A* over (node, time, SoC).
 
-The model is design.md sections 2-3. Between two landings the drone flies the shortest path
-over the network (time and SoC are both proportional to length, so it is the fastest and the
+The model is docs/energy.md and docs/plans.md. Between two landings the drone flies the shortest
+path over the network (time and SoC are both proportional to length, so it is the fastest and the
 cheapest). A *label* is a touchdown at a stop: node v, touchdown time a (= ``arrive_s``), SoC s
 (= ``soc_arrive``), and the free gap [G0, G1] of v's pad that holds a (a stop's landed interval
 must lie in one gap between busy windows; touching a window's endpoint is allowed). The source is
@@ -46,7 +46,7 @@ The one exception is the maximiser at the right end d = d' - c, a "touch-and-go"
 and lifting off at once, no wait, no charge). It is generated when d' - c is itself one of the
 candidates above; it is not generated when its timing is set further downstream, i.e. when the
 landing at m is used as a hover, burning ``stop_s`` only so that a later pad is free by then.
-design.md has stops "to charge or to wait" and no hovering, so this search is exact over plans
+docs/plans.md has stops "to charge or to wait" and no hovering, so this search is exact over plans
 whose stops charge or wait (and over touch-and-goes at candidate times), which is the model's
 reading used throughout (see also planners/verify.py, which accepts either).
 
@@ -56,12 +56,14 @@ distance left, plus the landings a full battery there cannot avoid on it (k of t
 ``stop_s``), plus the charging of the SoC still missing (that distance's energy, the reserve
 and k x ``stop_soc``, minus s) at the fastest pad rate of the network: in CC only up to the
 knee (from s here, from the reserve at each of the k later stops), the rest at the CV rate; the
-minimum over k, k + 1 and k + 2 landings is taken, since one more stop can buy more CC
-charging. The distance left is the shortest path to the destination over the network the
-search flies on (the issue's straight line is its floor, and all the weighted pass uses):
-every completion flies at least that far. Every term is at most what any completion spends, so
-h is admissible. The search stops when the best arrival found is no later than the smallest
-a + h left (A* optimality with an admissible h; labels are never closed, only dominated).
+minimum over every number of landings from k up is taken, since more stops can buy more CC
+charging: that time is convex in the count, so k, k + 1, k + 2 and the two counts next to its
+kink (where the CC room covers the SoC missing) hold the minimum. The distance left is the
+shortest path to the destination over the network the search flies on (never less than the
+straight line, all the weighted pass uses): every completion flies at least that far. Every
+term is at most what any completion spends, so h is admissible. The search stops when the
+best arrival found is no later than the smallest a + h left (A* optimality with an admissible
+h; labels are never closed, only dominated).
 
 Bounds. A search may be given a bound B and then drops every label whose a + h >= B, and every
 rooftop that no plan arriving before B can fly over or land on: a plan flying over x flies at
@@ -75,8 +77,8 @@ Pruning by B never removes a label of a plan arriving before B. Hence a search b
 that finds an arrival below B has found the optimum, and one that finds none has proved that
 no plan beats B.
 
-Which bounds. First trial bounds just above a floor on the trip (the straight line at full
-speed, its unavoidable landings and charging at the fastest rate): 3 %, 8 % and 20 % above it
+Which bounds. First trial bounds just above a floor on the trip (h at the source over the
+largest trial's subnetwork): 8 % and 20 % above it, both on that one subnetwork
 (``trials``); most requests end in the first, on a subnetwork of a few hundred rooftops. If
 none does, the earliest arrival a trial found (a real plan) bounds the last search; if none
 found any, incumbents: the ``paper`` heuristic's plan, then the same search with the
@@ -85,11 +87,8 @@ optimal), bounded by the first; the A* run bounded by the better of the two then
 improves it. ``max_labels`` caps the work; hitting it returns an ``Infeasible`` that says so,
 never a silent answer.
 
-Precomputation per network (shared with ``paper`` through planners.search): node arrays, the
-pads' free gaps as flat arrays, and, per node on first use, the shortest-path table to every
-node within a full battery's range (used when a search's bound leaves most of the network).
-Expansion is vectorised: one column per (reachable pad, free gap), one row per candidate
-departure, then dominance among them, before any label is made.
+Shared with ``paper`` (planners.search): node arrays, flat free gaps, cached reach tables.
+Expansion is vectorised (a column per pad and gap, a row per departure; planners.exact_rules).
 """
 
 from __future__ import annotations
@@ -102,7 +101,8 @@ from typing import Any
 
 import numpy as np
 
-from planners.energy import DroneProfile, charge_time, soc_after_charge, time_from_empty
+from planners.energy import DroneProfile, charge_time
+from planners.exact_rules import breakpoints, charge_times, covers, trip_floor, undominated
 from planners.paper import PaperPlanner
 from planners.plan import Infeasible, Plan, PlanResult, Request, Stop
 from planners.registry import register
@@ -131,7 +131,6 @@ class _Label:
     parent: int  # label id, -1 for the root
     dep: float  # lift-off time chosen at the parent
     dep_soc: float  # SoC at lift-off from the parent
-    dead: bool = False
 
 
 class ExactPlanner:
@@ -150,7 +149,7 @@ class ExactPlanner:
     def __init__(
         self, graph: Any, profile: DroneProfile, *, max_labels: int = 2_000_000,
         upper_bound: bool = True, weight: float = 1.5, subnetwork: float = 0.5,
-        trials: tuple[float, ...] = (0.03, 0.08, 0.2),
+        trials: tuple[float, ...] = (0.08, 0.2),
     ) -> None:
         self.idx: NetworkIndex = network_index(graph, profile)
         self.profile = profile
@@ -181,11 +180,28 @@ class ExactPlanner:
         # A trial that finds only a later arrival leaves it as the incumbent for the last search.
         base = self._trip_floor(req, src, dst)
         incumbent = INF
-        for step in self.trials if self.upper_bound and math.isfinite(base) else ():
-            trial = req.depart_s + (base - req.depart_s) * (1 + step) + 1e-9
+        steps = self.trials if self.upper_bound and math.isfinite(base) else ()
+
+        def at(step: float) -> float:
+            return req.depart_s + (base - req.depart_s) * (1 + step) + 1e-9
+
+        # One subnetwork for every trial, the largest trial's: a search bounded by B may use
+        # the tables of any subnetwork that holds every rooftop a plan before B can use (its
+        # distances are real paths, no longer than the smaller one's), and the trials then
+        # share the reach tables they compute instead of each building its own.
+        shared = self._reach_for(req, src, dst, at(max(steps))) if steps else None
+        top = at(max(steps)) if steps else INF
+        if shared is not None and shared[1] is not None:
+            # Every plan either stays in the subnetwork, so flies at least its distance to the
+            # destination, or arrives after ``top``: the floor on that distance holds below it.
+            on_net = float(shared[1](dst)[src])
+            if math.isfinite(on_net) and on_net > idx.straight(src, dst):
+                base = min(self._trip_floor(req, src, dst, on_net), top)
+        for step in steps:
+            trial = min(at(step), top)
             if trial >= incumbent:
                 break
-            tables = self._reach_for(req, src, dst, trial)
+            tables = shared if shared is not None else self._reach_for(req, src, dst, trial)
             found = self._search(req, src, dst, weight=1.0, bound=trial, tables=tables)
             if isinstance(found, Infeasible):
                 return found
@@ -193,6 +209,8 @@ class ExactPlanner:
                 if found[0] < trial:
                     return self._answer(req, found, dst, tables)
                 incumbent = min(incumbent, found[0])
+            if trial >= top:
+                break
         bound = INF
         if math.isfinite(incumbent):
             bound = incumbent * (1 + 1e-9) + 1e-9
@@ -233,20 +251,12 @@ class ExactPlanner:
             return Infeasible(planner=self.name, reason=deadline_reason(req, best))
         return self._build(req, labels, best_end, dst, best, tables[0])
 
-    def _trip_floor(self, req: Request, src: int, dst: int) -> float:
-        """A lower bound on the arrival: the straight line at full speed, the landings a
-        battery of the request's SoC cannot avoid on it, and the charging at the fastest rate."""
-        idx, p = self.idx, self.profile
-        length = idx.straight(src, dst)
-        fly = length * idx.drain(req.payload_kg) / p.speed_mps
-        usable = 1.0 - p.reserve - p.stop_soc
-        short = max(fly + p.reserve - req.soc, 0.0)
-        if short > 0 and (usable <= 0 or idx.max_rate <= 0):
-            return INF
-        k = math.ceil(short / usable - 1e-12) if short > 0 else 0
-        deficit = max(fly + p.reserve + k * p.stop_soc - req.soc, 0.0)
-        charge = deficit / idx.max_rate if deficit > 0 else 0.0
-        return req.depart_s + length / p.speed_mps + k * p.stop_s + charge
+    def _trip_floor(self, req: Request, src: int, dst: int, length: float | None = None) -> float:
+        """``trip_floor`` of this network: ``length`` defaults to the straight line."""
+        idx = self.idx
+        if length is None:
+            length = idx.straight(src, dst)
+        return trip_floor(self.profile, req, length, idx.drain(req.payload_kg), idx.max_rate)
 
     def _lower_bound(self, req: Request, src: int, dst: int, stop: bool) -> np.ndarray:
         """A lower bound on the arrival of any plan that flies over each node (lands there).
@@ -277,7 +287,9 @@ class ExactPlanner:
         keep[src] = keep[dst] = True
         if keep.sum() > self.subnetwork * len(keep):
             return idx.reach, idx.distances_from
-        return idx.reach_within(keep)
+        # No leg between landings flies further than a full battery with this payload.
+        per_m = idx.drain(req.payload_kg) / self.profile.speed_mps
+        return idx.reach_within(keep, (1.0 - self.profile.reserve) / per_m)
 
     def _search(
         self, req: Request, src: int, dst: int, *, weight: float, bound: float,
@@ -318,17 +330,24 @@ class ExactPlanner:
             else np.where(fly + reserve > 1.0, np.inf, 0.0)
         flight_left = dxyz / speed
 
+        cc_stop = max(knee - reserve, 0.0)
+        # The charging time is convex in the landings k (module docstring): the candidates are
+        # more, more + 1, more + 2 and floor/ceil of the kink k* (never below more).
+        gain = cc_stop - p.stop_soc
+
         def hv(nodes: np.ndarray, soc: np.ndarray) -> np.ndarray:
+            soc = np.asarray(soc)
             f_n, m_n = fly[nodes], more[nodes]
             cc_here = np.maximum(knee - soc, 0.0)
-            best_t = np.full(np.broadcast_shapes(f_n.shape, np.shape(soc)), INF)
-            for extra in (0.0, 1.0, 2.0):
-                k = m_n + extra
-                need = np.maximum(f_n + reserve + k * p.stop_soc - soc, 0.0)
-                cc = np.minimum(need, cc_here + k * max(knee - reserve, 0.0))
-                t = k * p.stop_s + cc * inv_rate + (need - cc) * inv_cv
-                best_t = np.minimum(best_t, np.where(need > 0, t, k * p.stop_s))
-            out = flight_left[nodes] + best_t
+            with np.errstate(invalid="ignore", divide="ignore"):
+                kink = (f_n + reserve - soc - cc_here) / gain if gain > 0 else m_n + 0 * soc
+                ks = np.empty((5, *np.broadcast_shapes(m_n.shape, soc.shape)))
+                ks[0], ks[1], ks[2] = m_n, m_n + 1.0, m_n + 2.0
+                ks[3], ks[4] = np.maximum(np.floor(kink), m_n), np.maximum(np.ceil(kink), m_n)
+                need = np.maximum(f_n + reserve + ks * p.stop_soc - soc, 0.0)
+                cc = np.minimum(need, cc_here + ks * cc_stop)
+                t = ks * p.stop_s + cc * inv_rate + (need - cc) * inv_cv
+                out = flight_left[nodes] + np.where(need > 0, t, ks * p.stop_s).min(axis=0)
             return np.where(np.isnan(out), INF, out)  # 0 x inf: no charger anywhere
 
         def alive(arr: np.ndarray, hval: np.ndarray) -> np.ndarray:
@@ -336,14 +355,17 @@ class ExactPlanner:
             return (arr + weight * hval < best) & (arr + hval < bound)
 
         fly_l, more_l, left_l = fly.tolist(), more.tolist(), flight_left.tolist()
-        cc_stop = max(knee - reserve, 0.0)
 
         def h(node: int, soc: float) -> float:
             """``hv`` for one label, in plain floats (the busy-pad path calls it per label)."""
             cc_here = max(knee - soc, 0.0)
             best_t = INF
-            for extra in (0.0, 1.0, 2.0):
-                k = more_l[node] + extra
+            m = more_l[node]
+            ks = [m, m + 1.0, m + 2.0]
+            if gain > 0 and math.isfinite(fly_l[node]):
+                kink = (fly_l[node] + reserve - soc - cc_here) / gain
+                ks += [max(math.floor(kink), m), max(math.ceil(kink), m)]
+            for k in ks:
                 need = max(fly_l[node] + reserve + k * p.stop_soc - soc, 0.0)
                 if need <= 0:
                     t = k * p.stop_s
@@ -357,56 +379,56 @@ class ExactPlanner:
         best = INF
         best_end: tuple[int, float, float] | None = None  # (label, lift-off, SoC) into dest
 
-        labels: list[_Label] = [_Label(src, 0, req.depart_s, req.soc, -1, 0.0, 0.0)]
+        # Labels are made when popped: a push is a heap entry, checked for dominance at the pop
+        # against the labels expanded at that pad and gap (most entries are never popped).
+        labels: list[_Label] = []
         front: dict[tuple[int, int], list[int]] = {}
-        heap: list[tuple[float, float, float, int]] = [(req.depart_s + weight * h(src, req.soc),
-                                                        -req.depart_s, -req.soc, 0)]
+        Entry = tuple[float, float, float, int, int, int, float, float, int, float, float]
+        heap: list[Entry] = [(req.depart_s + weight * h(src, req.soc), -req.depart_s, -req.soc,
+                              0, src, 0, req.depart_s, req.soc, -1, 0.0, 0.0)]
+        pushed = 0
 
         def push(node: int, gap: int, arrive: float, soc: float, parent: int, dep: float,
-                 dep_soc: float, f: float | None = None) -> None:
-            if f is None:
-                f = arrive + h(node, soc)
+                 dep_soc: float, f: float) -> None:
+            nonlocal pushed
             key_f = arrive + weight * (f - arrive)  # the priority
             if key_f >= best or f >= bound:
                 return
-            key = (node, gap)
-            ids = front.setdefault(key, [])
-            keep: list[int] = []
+            pushed += 1
+            heapq.heappush(heap, (key_f, -arrive, -soc, pushed, node, gap, arrive, soc, parent,
+                                  dep, dep_soc))
+
+        def admit(node: int, gap: int, arrive: float, soc: float) -> bool:
+            """Whether no expanded label at this pad and gap dominates this touchdown."""
             charges = bool(idx.charger[node])
             rate = float(idx.rate[node])
-            for k in ids:
+            for k in front.get((node, gap), ()):
                 other = labels[k]
-                if other.arrive <= arrive + _DOM and _covers(p, charges, rate, other.arrive,
-                                                             other.soc, arrive, soc):
-                    return
-                if arrive <= other.arrive + _DOM and _covers(p, charges, rate, arrive, soc,
-                                                             other.arrive, other.soc):
-                    other.dead = True
-                else:
-                    keep.append(k)
-            labels.append(_Label(node, gap, arrive, soc, parent, dep, dep_soc))
-            keep.append(len(labels) - 1)
-            front[key] = keep
-            heapq.heappush(heap, (key_f, -arrive, -soc, len(labels) - 1))
+                if other.arrive <= arrive + _DOM and covers(p, charges, rate, other.arrive,
+                                                            other.soc, arrive, soc):
+                    return False
+            return True
 
         while heap:
-            f, _, _, lid = heapq.heappop(heap)
+            f, _, _, _, v, gap, a, s, parent, dep0, dep_soc0 = heapq.heappop(heap)
             if f >= best:
                 break
-            lab = labels[lid]
-            if lab.dead:
+            if parent >= 0 and not admit(v, gap, a, s):
                 continue
-            if len(labels) > self.max_labels:
+            if pushed > self.max_labels:
                 msg = (f"exact search gave up after {self.max_labels} labels; raise max_labels "
                        f"or use another planner")
                 return Infeasible(planner=self.name, reason=msg)
-            root = lab.parent < 0
-            v = lab.node
+            lid = len(labels)
+            lab = _Label(v, gap, a, s, parent, dep0, dep_soc0)
+            labels.append(lab)
+            if parent >= 0:  # the root cannot wait or charge: it dominates no landing there
+                front.setdefault((v, gap), []).append(lid)
+            root = parent < 0
             table = reach(v)
             charger = bool(idx.charger[v]) and not root
             rate = float(idx.rate[v])
-            g1 = INF if root else idx.gaps[v][lab.gap][1]
-            a, s = lab.arrive, lab.soc
+            g1 = INF if root else idx.gaps[v][gap][1]
 
             # Straight to the destination, charging just enough.
             dd = table.distance_to(dst)
@@ -467,7 +489,7 @@ class ExactPlanner:
             deps, socs, f_m = deps[:, cols], socs[:, cols], f_m[:, cols]
             pn_c, gi = nodes[cols], gi[cols]
             if len(deps) > 1:
-                good = _undominated(p, good, arr_m, soc_m, idx.charger[pn_c], idx.rate[pn_c])
+                good = undominated(p, good, arr_m, soc_m, idx.charger[pn_c], idx.rate[pn_c])
             rk, ck = np.nonzero(good)
             for m, g, ar, so, de, sg, fv in zip(
                     pn_c[ck].tolist(), gi[ck].tolist(), arr_m[rk, ck].tolist(),
@@ -497,7 +519,7 @@ class ExactPlanner:
         enough = s >= need - _EPS
         if charger:
             first = np.where(enough, a, np.where(need <= 1.0 + _EPS,
-                                                 a + _charge_times(p, rate, s, need), np.inf))
+                                                 a + charge_times(p, rate, s, need), np.inf))
         else:
             first = np.where(enough, a, np.inf)
         d_lo = np.maximum(first, lo - cost_t)
@@ -532,7 +554,7 @@ class ExactPlanner:
         """T's breakpoints (SoC, seconds from empty) on a pad of ``rate``, from planners.energy."""
         got = self._curves.get(rate)
         if got is None:
-            got = self._curves[rate] = _breakpoints(self.profile, rate)
+            got = self._curves[rate] = breakpoints(self.profile, rate)
         return got
 
     # -- the answer ---------------------------------------------------------------------------
@@ -566,64 +588,6 @@ class ExactPlanner:
         soc_end = last[2] - dd * idx.drain(req.payload_kg) / p.speed_mps
         return assemble(self.name, req, [idx.ids[i] for i in path], stops, arrive_s=arrival,
                         flight_s=length / p.speed_mps, soc_arrive=soc_end)
-
-
-def _breakpoints(p: DroneProfile, rate: float) -> tuple[list[float], list[float]]:
-    """T's breakpoints on a pad of ``rate``: SoC 0, cv_knee and 1, and planners.energy's T there."""
-    xs = [0.0, p.cv_knee, 1.0]
-    return xs, [time_from_empty(p, x, rate) for x in xs]
-
-
-def _charge_times(p: DroneProfile, rate: float, soc_from: float, soc_to: np.ndarray) -> np.ndarray:
-    """Vectorised T(soc_to) - T(soc_from) on a pad of ``rate``.
-
-    T is piecewise linear with breakpoints 0, cv_knee and 1, so interpolating planners.energy's
-    own T at those breakpoints is exact and keeps the one energy model the only source.
-    """
-    xs, ts = _breakpoints(p, rate)
-    return np.maximum(np.interp(soc_to, xs, ts) - time_from_empty(p, soc_from, rate), 0.0)
-
-
-def _undominated(
-    p: DroneProfile, good: np.ndarray, arr: np.ndarray, soc: np.ndarray, charger: np.ndarray,
-    rate: np.ndarray,
-) -> np.ndarray:
-    """``good`` without the candidates that another candidate to the same pad dominates.
-
-    Rows are departure kinds, columns pads; the rule is the one of ``_covers``, vectorised.
-    Of two equal candidates the lower row is kept.
-    """
-    xs, ts = _breakpoints(p, 1.0)
-    t_soc = np.interp(np.clip(soc, 0.0, 1.0), xs, ts) / rate  # T_m(soc) on each pad
-    out = good.copy()
-    n = len(arr)
-    arr = np.where(good, arr, np.inf)  # a candidate that is not good dominates nothing
-    for i in range(n):
-        for j in range(n):
-            if i == j:
-                continue
-            earlier = arr[i] <= arr[j] + _DOM
-            more = soc[i] >= soc[j] - _DOM
-            with np.errstate(invalid="ignore"):
-                more |= charger & (t_soc[i] + (arr[j] - arr[i]) >= t_soc[j] - _DOM)
-            beaten = good[i] & earlier & more
-            if i > j:  # ties: keep the lower row
-                beaten &= ~((arr[i] >= arr[j] - _DOM) & (soc[i] <= soc[j] + _DOM))
-            out[j] &= ~beaten
-    return out
-
-
-def _covers(p: DroneProfile, charges: bool, rate: float, a1: float, s1: float, a2: float,
-            s2: float) -> bool:
-    """Whether touchdown (a1, s1) dominates (a2, s2) at one pad, in one gap, with a1 <= a2.
-
-    The first can stay landed from a1 to a2, charging, and then has at least s2.
-    """
-    if s1 >= s2 - _DOM:
-        return True
-    if not charges:
-        return False
-    return soc_after_charge(p, s1, a2 - a1, rate) >= s2 - _DOM
 
 
 @register("exact", "reference optimum: label-setting A* over (node, time, SoC), exact CC-CV")

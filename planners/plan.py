@@ -1,4 +1,4 @@
-"""Requests and plans (design.md section 3): the plain data every back-end returns."""
+"""Requests and plans (docs/plans.md): the plain data every back-end returns."""
 
 from __future__ import annotations
 
@@ -65,7 +65,7 @@ class Request:
 
 @dataclass(frozen=True, slots=True)
 class Stop:
-    """An intermediate landing: touchdown, wait, charge, lift-off (design.md section 3)."""
+    """An intermediate landing: touchdown, wait, charge, lift-off (docs/plans.md)."""
 
     node: str
     arrive_s: float
@@ -100,10 +100,13 @@ class Plan:
     stops: tuple[Stop, ...] = ()
     solve_ms: float = 0.0
     soc_arrive: float | None = None  # SoC when the last hop ends at the destination
+    # How a heuristic back-end found this plan when its first stage could not: None (it did),
+    # "widened" (more candidate paths) or "exact" (the exact search, as the last resort).
+    fallback: str | None = None
     feasible: bool = field(default=True, init=False)
 
     def to_json(self) -> dict[str, Any]:
-        """The plan JSON of design.md section 3."""
+        """The plan JSON of docs/plans.md."""
         out: dict[str, Any] = {
             "planner": self.planner, "feasible": True, "source": self.source,
             "destination": self.destination, "depart_s": self.depart_s,
@@ -113,6 +116,8 @@ class Plan:
         }
         if self.soc_arrive is not None:
             out["soc_arrive"] = self.soc_arrive
+        if self.fallback is not None:
+            out["fallback"] = self.fallback
         return out
 
 
@@ -128,7 +133,7 @@ class Infeasible:
     feasible: bool = field(default=False, init=False)
 
     def to_json(self) -> dict[str, Any]:
-        """The infeasible object of design.md section 3."""
+        """The infeasible object of docs/plans.md."""
         return {
             "planner": self.planner, "feasible": False, "reason": self.reason,
             "source": self.source, "destination": self.destination, "solve_ms": self.solve_ms,
