@@ -29,6 +29,8 @@ class VehicleOptions:
     tlog: Path | None = None  # MAVLink: write a telemetry log of every message
     signing_key: Path | None = None  # MAVLink: sign with this key file
     require_signing: bool = False  # MAVLink: refuse unsigned traffic
+    # MAVLink: the ground under the map, metres AMSL (None: the vehicle's home altitude)
+    ground_amsl: float | None = None
     heartbeat_timeout_s: float = 3.0  # link loss after this long without a heartbeat
     tello_cm_per_m: float = 100.0  # Tello: map metres to test-bed centimetres
     tello_mode: str = "rotate"  # Tello: "rotate" (the paper's) or "go"

@@ -9,7 +9,7 @@ from __future__ import annotations
 import abc
 import asyncio
 import enum
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 
 
@@ -79,13 +79,22 @@ class LandedState(enum.StrEnum):
 
 
 @dataclass(frozen=True, slots=True)
+class StatusText:
+    """A message the autopilot sent for its operator (MAVLink STATUSTEXT: "PreArm: ...")."""
+
+    time_s: float  # vehicle clock when it came
+    severity: int  # MAV_SEVERITY: 0 emergency .. 7 debug
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
 class Telemetry:
     """One snapshot of a vehicle's state, in the local frame and in WGS84."""
 
     time_s: float  # vehicle clock (simulated seconds for simulators)
     x: float
     y: float
-    z: float  # metres up from the origin's altitude
+    z: float  # metres up from the ground under the map (MAVLink: the vehicle's home, by default)
     lat: float
     lon: float
     alt: float  # metres AMSL
@@ -155,6 +164,11 @@ class Vehicle(abc.ABC):
     def can_charge(self) -> bool:
         """Whether landing on a pad recharges the battery (simulators: yes; SITL, Tello: no)."""
         return False
+
+    def subscribe_status(self, callback: Callable[[StatusText], None]) -> None:
+        """Call ``callback`` on the caller's event loop with every STATUSTEXT the vehicle
+        sends from now on (backends without operator messages never call it)."""
+        return
 
     async def set_battery(self, soc: float) -> bool:
         """Set the battery estimate (after a swap or an uncharged stop); False if unsupported."""

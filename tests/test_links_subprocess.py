@@ -103,8 +103,9 @@ async def sigkill_and_restart(transport: str) -> None:
         proc, url2 = await asyncio.to_thread(spawn, listen)  # a new process, same endpoint
         assert url2 == url
         await until(lambda: v.link_ok, START_TIMEOUT_S, f"{transport}: reconnect")
-        # the backend asked the new vehicle for its streams and origin again by itself
-        await until(lambda: v._state["origin_ok"], 10.0, f"{transport}: origin confirmed")
+        # the backend asked the new vehicle for its streams, home and origin again by itself
+        await until(lambda: v.state.home is not None and v.state.ekf_origin is not None, 10.0,
+                    f"{transport}: home and EKF origin learned again")
         await v.wait_ready(START_TIMEOUT_S)
         await until(lambda: (t := v.telemetry) is not None and not t.armed, 10.0,
                     f"{transport}: the restarted vehicle's telemetry")

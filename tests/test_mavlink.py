@@ -165,13 +165,13 @@ def test_mission_and_fence_round_trip(sim_udp: tuple[MavSim, str]) -> None:
             assert sim.copter.in_fence(230.0, 220.0) and not sim.copter.in_fence(0.0, 0.0)
             await v.upload_fence([])
             assert await v.download_fence() == [] and sim.copter.fence == []
-            # SET_GPS_GLOBAL_ORIGIN was confirmed, so targets go as LOCAL_NED; without that
-            # confirmation (an EKF origin already set elsewhere) they go as GLOBAL_INT.
-            assert v._state["origin_ok"]
+            # Home and the EKF origin come from the vehicle (asked for, never assumed); the
+            # targets go above home (GLOBAL_RELATIVE_ALT_INT), so the map's z is the sim's.
+            assert v.state.home is not None and v.state.ekf_origin is not None
+            assert v.ground_amsl == pytest.approx(v.state.home[2])
             await v.arm()
             await v.takeoff(12.0)
             await v.goto(-20.0, 15.0, 14.0)
-            v._state["origin_ok"] = False
             await v.goto(25.0, -10.0, 18.0)
             s = sim.copter.state
             assert math.dist((s.x, s.y, s.z), (25.0, -10.0, 18.0)) < 1.5
@@ -395,7 +395,7 @@ def test_backend_reader_survives_fuzz() -> None:
     assert v.feed(good) == 0
     v.feed(bytes(300))
     assert v.feed(good + pos) == 2
-    assert v.target_system == 1 and v._state["mode"] == "GUIDED" and v._state["armed"]
+    assert v.target_system == 1 and v.state.mode == "GUIDED" and v.state.armed
     t = v._snap
     assert t is not None and t.alt == pytest.approx(5.0)
 
