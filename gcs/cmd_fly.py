@@ -15,11 +15,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gcs.cli import positive_number
+from gcs.vehicle_setup import AT_SOURCE_M, choose_roof_landing, source_offset
 from planners.registry import default_planner
 
 if TYPE_CHECKING:
     from gcs.flightlog import FlightLog, FlightSummary
     from gcs.runner import Event, MissionResult, MissionRunner
+    from links.vehicle import StatusText
     from planners.energy import DroneProfile
     from planners.plan import Plan, Request
 
@@ -27,6 +29,7 @@ EXIT_OK = 0
 EXIT_BAD_INPUT = 2
 EXIT_INFEASIBLE = 3
 EXIT_ABORTED = 4
+STATUSTEXT_SHOWN = 4  # print autopilot messages up to MAV_SEVERITY_WARNING (all are logged)
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -39,14 +42,19 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
                         "tello:<ip>")
     p.add_argument("--speedup", type=positive_number, default=1.0, metavar="K",
                    help="simulators: run K times faster than real time")
-    p.add_argument("--roof-landing", choices=("land", "hover"), default="land",
-                   help="land on the roof (default; SITL lands on the ground below) or hover "
-                        "at roof height (stops then wait the planned charge time, the battery "
-                        "estimate reset along the charging curve; it lands after delivery)")
+    p.add_argument("--roof-landing", choices=("land", "hover"), default=None,
+                   help="land on the roof or hover at roof height (stops then wait the planned "
+                        "charge time, the battery estimate reset along the charging curve; it "
+                        "lands after delivery). Default: hover when the vehicle stands on the "
+                        "ground below the source roof (ArduPilot SITL), else land")
+    p.add_argument("--ground-amsl", type=float, default=None, metavar="M",
+                   help="MAVLink: the ground under the map, metres AMSL (default: the "
+                        "vehicle's home altitude)")
     p.add_argument("--link-timeout", type=positive_number, default=10.0, metavar="S",
                    help="seconds to wait for a lost link before leaving it to the vehicle")
-    p.add_argument("--connect-timeout", type=positive_number, default=20.0, metavar="S",
-                   help="seconds to wait for the vehicle to connect and be ready")
+    p.add_argument("--connect-timeout", type=positive_number, default=90.0, metavar="S",
+                   help="seconds to wait for the vehicle to connect and be ready to arm "
+                        "(default 90: an ArduPilot cold boot waits for its GPS and EKF)")
     p.add_argument("--headwind", type=positive_number, default=1.0, metavar="K",
                    help="sim vehicle only: drain K times the energy model (a headwind)")
     p.set_defaults(func=_cmd_fly)
@@ -139,7 +147,7 @@ def _infeasible(args: argparse.Namespace, result: Any) -> int:
 
 def vehicle_options(
     graph: Any, profile: DroneProfile, source: str, *, soc: float = 1.0, speedup: float = 1.0,
-    tlog: Path | None = None, heartbeat_timeout_s: float = 3.0,
+    tlog: Path | None = None, heartbeat_timeout_s: float = 3.0, ground_amsl: float | None = None,
 ) -> Any:
     """``VehicleOptions`` for ``graph``: every rooftop a pad, origin, start on the source roof."""
     from links import Origin, PadSpec, VehicleOptions
@@ -155,7 +163,7 @@ def vehicle_options(
     return VehicleOptions(
         origin=Origin(float(lat), float(lon), 0.0), profile=profile, pads=tuple(pads),
         start=(float(s["x"]), float(s["y"]), float(s["z"])), soc=soc, speedup=speedup,
-        tlog=tlog, heartbeat_timeout_s=heartbeat_timeout_s,
+        tlog=tlog, heartbeat_timeout_s=heartbeat_timeout_s, ground_amsl=ground_amsl,
     )
 
 
@@ -178,7 +186,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     log_path = flights_dir() / f"{new_flight_id(request.source, request.destination)}.jsonl"
     tlog = log_path.with_suffix(".tlog") if args.vehicle.startswith("mavlink:") else None
     opts = vehicle_options(graph, profile, request.source, soc=request.soc,
-                           speedup=args.speedup, tlog=tlog)
+                           speedup=args.speedup, tlog=tlog, ground_amsl=args.ground_amsl)
     vehicle = open_vehicle(args.vehicle, opts)  # a bad URL fails here, before any log exists
     log = FlightLog(log_path)
     try:
@@ -230,20 +238,41 @@ async def _fly_async(
                "vehicle": args.vehicle, "map": args.map, "drone": profile.name,
                "planner": planner, "request": _request_json(request), "plan": plan.to_json(),
                "speedup": args.speedup, "tlog": str(opts.tlog) if opts.tlog else None})
+    display = _Display(plan, quiet=args.json)
+
+    def said(text: StatusText) -> None:
+        log.write({"kind": "statustext", "t": text.time_s, "severity": text.severity,
+                   "text": text.text})
+        if text.severity <= STATUSTEXT_SHOWN:
+            display.autopilot(text.text)
+
+    vehicle.subscribe_status(said)
     await vehicle.connect(timeout_s=args.connect_timeout)
     try:
+        src = graph.nodes[request.source]
+        if args.vehicle.startswith("mavlink:"):
+            away = source_offset(vehicle.telemetry, (float(src["x"]), float(src["y"])))
+            if away > AT_SOURCE_M:
+                from gcs.cli import UsageError
+
+                msg = (f"--vehicle: {args.vehicle} stands {away:.0f} m from the source "
+                       f"{request.source}; fly from where it stands or move it there")
+                raise UsageError(msg)
+        roof = choose_roof_landing(args.roof_landing, vehicle.telemetry, float(src["z"]))
+        if roof.reason is not None:
+            display.note(f"roof policy {roof.policy}: {roof.reason}")
+            log.write({"kind": "roof_policy", "policy": roof.policy, "reason": roof.reason})
         if hasattr(vehicle, "payload_kg"):
             vehicle.payload_kg = request.payload_kg
         if args.headwind != 1.0 and hasattr(vehicle, "drain_factor"):
             vehicle.drain_factor = args.headwind
         runner = MissionRunner(
             vehicle, graph, profile, plan, request, planner=planner,
-            options=RunnerOptions(clearance_m=args.fly_clearance, roof_landing=args.roof_landing,
+            options=RunnerOptions(clearance_m=args.fly_clearance, roof_landing=roof.policy,
                                   link_timeout_s=args.link_timeout,
                                   reserve_margin=args.reserve_margin),
         )
         runner.subscribe(log_writer(log))
-        display = _Display(plan, quiet=args.json)
         runner.subscribe(display.on_event)
         loop = asyncio.get_running_loop()
         with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -337,6 +366,17 @@ class _Display:
             self.live.console.print(text, highlight=False)
         else:
             self.console.print(text, highlight=False)
+
+    def autopilot(self, text: str) -> None:
+        """An autopilot's STATUSTEXT (with --json only in the flight log)."""
+        if self.quiet:
+            return
+        con = self.live.console if self.live is not None else self.console
+        con.print(f"autopilot: {text}", highlight=False, markup=False)
+
+    def note(self, text: str) -> None:
+        """A line about the flight's set-up."""
+        self._say(f"skyway: {text}")
 
     def on_event(self, ev: Event) -> None:
         from gcs import runner as r

@@ -153,6 +153,11 @@ PROFILES: dict[str, DroneProfile] = {
             drain_per_s=15.0 / (29 * 60.0), stop_s=6.0, stop_soc=0.047, reserve=0.15,
             charge_per_s=0.01, cv_knee=0.8, cv_slow=0.4,
         ),
+        DroneProfile(
+            name="sitl-quad", speed_mps=5.0, mass_kg=1.5, width_m=0.6,
+            drain_per_s=0.001, stop_s=6.0, stop_soc=0.005, reserve=0.2,
+            charge_per_s=0.01, cv_knee=0.8, cv_slow=0.5,
+        ),
     )
 }
 

@@ -43,6 +43,7 @@ from gcs.tui.plantable import CompareTable, PlanTable, clock
 from gcs.tui.scene import Scene
 from gcs.tui.telemetry import TelemetryPanel
 from links import BadVehicleUrl, LinkError
+from links.vehicle import StatusText
 from maps import CityMap, Pad
 from planners import DroneProfile, Infeasible, Plan, PlanResult, Request, RequestError
 
@@ -62,7 +63,7 @@ class GcsSetup:
     source: str = ""
     destination: str = ""
     planner: str | None = None
-    connect_timeout_s: float = 10.0
+    connect_timeout_s: float = 90.0  # an ArduPilot cold boot waits for its GPS and EKF
     show_timings: bool = True  # solve times in the plan summary (off for snapshot tests)
 
 
@@ -424,6 +425,13 @@ class SkywayApp(App[None]):
             vehicle = open_vehicle(slot.url, opts)
             slot.vehicle = vehicle
             self.log_event(f"connecting {slot.url}…")
+            url = slot.url
+
+            def said(st: StatusText) -> None:
+                self.log_event(f"{url}: autopilot: {st.text}",
+                               level="warn" if st.severity <= 4 else "info")
+
+            vehicle.subscribe_status(said)
             await vehicle.connect(timeout_s=self.setup.connect_timeout_s)
         except (BadVehicleUrl, LinkError, OSError, ImportError) as exc:
             slot.state, slot.detail = LinkState.FAILED, str(exc)
@@ -519,8 +527,14 @@ class SkywayApp(App[None]):
         from gcs.runner import MissionError, MissionRunner
 
         assert slot.vehicle is not None
+        from gcs.runner import RunnerOptions
+        from gcs.vehicle_setup import choose_roof_landing
+
+        roof = choose_roof_landing(None, slot.vehicle.telemetry,
+                                   float(self.graph.nodes[request.source]["z"]))
         runner = MissionRunner(slot.vehicle, self.graph, self.profile, plan, request,
-                               planner=planner)
+                               planner=planner,
+                               options=RunnerOptions(roof_landing=roof.policy))
         runner.subscribe(self._on_mission_event)
         flight_log = FlightLog.create(request.source, request.destination)
         flight_log.write({"kind": "start", "source": request.source,
