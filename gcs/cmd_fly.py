@@ -74,6 +74,9 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
                         help="write a planned delivery as a QGC .plan or WPL mission")
     _request_args(ex)
     ex.add_argument("--format", dest="fmt", choices=("qgc-plan", "wpl"), default="qgc-plan")
+    ex.add_argument("--ground-amsl", type=float, default=0.0, metavar="M",
+                    help="the ground under the map, metres AMSL: home's altitude in the "
+                         "mission (default 0; altitudes are above home either way)")
     ex.add_argument("--out", type=Path, default=None, metavar="FILE",
                     help="output file (default: stdout)")
     ex.set_defaults(func=_cmd_export)
@@ -513,7 +516,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
     _, _, result = _plan(args, graph, profile)
     if not isinstance(result, Plan):
         return _infeasible(args, result)
-    text = export_text(result, graph, profile, fmt=args.fmt, clearance_m=args.fly_clearance)
+    text = export_text(result, graph, profile, fmt=args.fmt, clearance_m=args.fly_clearance,
+                       ground_amsl=args.ground_amsl)
     if args.out is None:
         sys.stdout.write(text)
         return EXIT_OK

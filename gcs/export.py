@@ -8,8 +8,11 @@ ground, so a delay rather than a loiter) and ``NAV_TAKEOFF`` again; the delivery
 ``NAV_LAND`` at the destination.
 
 Altitudes use ``MAV_FRAME_GLOBAL_RELATIVE_ALT`` above home, and home is the source rooftop point
-at the map's ground level (altitude 0), as ArduPilot SITL flies it: relative altitudes are then
-the map's own heights above ground. The geofence carries every no-fly zone as an exclusion polygon
+at the map's ground level, as ArduPilot SITL flies it: relative altitudes are then the map's own
+heights above ground. The map has no ground elevation, so home's AMSL altitude
+(``plannedHomePosition``, the WPL home item) is ``ground_amsl``, the field's altitude the user
+gives (0 when not given; a vehicle replaces home with where it arms anyway). The geofence
+carries every no-fly zone as an exclusion polygon
 (``inclusion: false``); QGC polygons are two-dimensional, so a zone's floor and ceiling are
 dropped and the zone is closed at every height (the conservative reading).
 """
@@ -126,7 +129,8 @@ def _num(v: float) -> float | None:
 
 
 def qgc_plan(
-    plan: Plan, graph: Any, profile: DroneProfile, *, clearance_m: float = 2.0
+    plan: Plan, graph: Any, profile: DroneProfile, *, clearance_m: float = 2.0,
+    ground_amsl: float = 0.0,
 ) -> dict[str, Any]:
     """The delivery as a QGroundControl plan object (``fileType: "Plan"``, version 1)."""
     home_lat, home_lon = _latlon(graph, plan.path[0])
@@ -153,7 +157,7 @@ def qgc_plan(
             "globalPlanAltitudeMode": 1,
             "hoverSpeed": profile.speed_mps,
             "items": items,
-            "plannedHomePosition": [home_lat, home_lon, 0.0],
+            "plannedHomePosition": [home_lat, home_lon, float(ground_amsl)],
             "vehicleType": MAV_TYPE_QUADROTOR,
             "version": 2,
         },
@@ -168,11 +172,12 @@ def _fmt(v: float) -> str:
     return repr(float(v)) if v != int(v) else str(int(v))
 
 
-def wpl_text(plan: Plan, graph: Any, *, clearance_m: float = 2.0) -> str:
+def wpl_text(plan: Plan, graph: Any, *, clearance_m: float = 2.0,
+             ground_amsl: float = 0.0) -> str:
     """The delivery as a ``QGC WPL 110`` file: item 0 is home, tab-separated fields."""
     home_lat, home_lon = _latlon(graph, plan.path[0])
     home = MissionItem(MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, (0.0, 0.0, 0.0, 0.0), home_lat,
-                       home_lon, 0.0)
+                       home_lon, float(ground_amsl))
     lines = ["QGC WPL 110"]
     for seq, it in enumerate([home, *mission_items(plan, graph, clearance_m=clearance_m)]):
         fields = [str(seq), "1" if seq == 0 else "0", str(it.frame), str(it.command),
@@ -183,13 +188,14 @@ def wpl_text(plan: Plan, graph: Any, *, clearance_m: float = 2.0) -> str:
 
 
 def export_text(
-    plan: Plan, graph: Any, profile: DroneProfile, *, fmt: str, clearance_m: float = 2.0
+    plan: Plan, graph: Any, profile: DroneProfile, *, fmt: str, clearance_m: float = 2.0,
+    ground_amsl: float = 0.0,
 ) -> str:
     """The file contents for ``fmt`` (``qgc-plan`` or ``wpl``)."""
     if fmt == "qgc-plan":
-        doc = qgc_plan(plan, graph, profile, clearance_m=clearance_m)
+        doc = qgc_plan(plan, graph, profile, clearance_m=clearance_m, ground_amsl=ground_amsl)
         return json.dumps(doc, indent=4) + "\n"
     if fmt == "wpl":
-        return wpl_text(plan, graph, clearance_m=clearance_m)
+        return wpl_text(plan, graph, clearance_m=clearance_m, ground_amsl=ground_amsl)
     msg = f"unknown export format {fmt!r}; formats: {', '.join(FORMATS)}"
     raise ExportError(msg)

@@ -48,7 +48,8 @@ def test_wpl_file_reads_back_with_pymavlink(sydney: Any, tmp_path: Path,
     graph, _profile, req, plan = sydney
     out = tmp_path / "d.waypoints"
     code = main(["export", "--from", req.source, "--to", req.destination, "--payload",
-                 str(req.payload_kg), "--format", "wpl", "--out", str(out)])
+                 str(req.payload_kg), "--format", "wpl", "--out", str(out),
+                 "--ground-amsl", "584"])
     assert code == 0
     assert out.read_text().startswith("QGC WPL 110\n")
     loader = mavwp.MAVWPLoader()
@@ -57,6 +58,8 @@ def test_wpl_file_reads_back_with_pymavlink(sydney: Any, tmp_path: Path,
     assert n == len(cmds) + 1  # item 0 is home
     home = loader.wp(0)
     assert (home.x, home.y) == pytest.approx(lat_lon(graph, req.source), abs=1e-7)
+    # home is AMSL (the field's ground); every other altitude is above home, the map's heights
+    assert home.frame == M.MAV_FRAME_GLOBAL and home.z == pytest.approx(584.0)
     items = [loader.wp(k) for k in range(1, n)]
     assert [w.command for w in items] == cmds
     assert [w.seq for w in items] == list(range(1, n))
@@ -91,6 +94,10 @@ def test_qgc_plan_has_qgc_structure(sydney: Any, tmp_path: Path,
     assert mission["cruiseSpeed"] == profile.speed_mps
     home = mission["plannedHomePosition"]
     assert len(home) == 3 and home[:2] == pytest.approx(lat_lon(graph, req.source), abs=1e-7)
+    assert home[2] == 0.0  # no --ground-amsl: the map's ground at sea level
+    doc584 = json.loads(export_text(plan, graph, profile, fmt="qgc-plan", ground_amsl=584.0))
+    assert doc584["mission"]["plannedHomePosition"][2] == 584.0
+    assert doc584["mission"]["items"] == mission["items"]  # above home: unchanged
     items = mission["items"]
     assert [it["command"] for it in items] == expected_commands(plan)
     for k, it in enumerate(items, start=1):
