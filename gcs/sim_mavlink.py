@@ -22,9 +22,11 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", default="udpout:127.0.0.1:14550", metavar="CONN",
                    help="udpout:HOST:PORT (send to a GCS), udpin:HOST:PORT or tcpin:HOST:PORT")
     p.add_argument("--speedup", type=float, default=1.0, metavar="K",
-                   help="run K times faster than real time")
-    p.add_argument("--home", default=None, metavar="LAT,LON,ALT",
-                   help="launch point (default: the map's origin)")
+                   help="run K times faster than real time (at most the simulator's measured "
+                   "limit, links.mavsim.MAX_SPEEDUP)")
+    p.add_argument("--home", default=None, metavar="LAT,LON[,ALT]",
+                   help="launch point, ALT metres AMSL of the ground there (default: the map's "
+                   "origin, at 584 m AMSL as ArduPilot SITL's home)")
     p.add_argument("--soc", type=float, default=1.0, help="starting state of charge (0..1)")
     p.add_argument("--drain-factor", type=float, default=1.0,
                    help="multiply the energy model's drain (headwind); PARAM SIM_DRAIN_FACTOR")
@@ -33,17 +35,19 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p.add_argument("--fence", action="store_true",
                    help="preload the map's no-fly zones (with their floor/ceiling bands) as the "
                    "exclusion fence")
-    p.add_argument("--battery", choices=("charges", "resets", "drains"), default="charges",
-                   help="charger pads recharge (default); or the battery only drains and "
-                   "accepts MAV_CMD_BATTERY_RESET (as ArduPilot SITL); or only drains and "
-                   "refuses it. PARAMs SIM_PAD_CHARGE, SIM_BATT_RESET")
+    p.add_argument("--battery", choices=("charges", "resets", "drains"), default="resets",
+                   help="the battery only drains and accepts MAV_CMD_BATTERY_RESET (default, as "
+                   "ArduPilot SITL); or charger pads recharge it; or it only drains and "
+                   "refuses the reset. PARAMs SIM_PAD_CHARGE, SIM_BATT_RESET")
     p.add_argument("--ready-after", type=float, default=3.0, metavar="S",
-                   help="simulated seconds of GPS/EKF start-up before arming is allowed")
+                   help="simulated seconds of start-up until the EKF's position estimate, "
+                   "passing SITL's stages on the way (0: ready at once)")
     p.set_defaults(func=run)
 
 
 def _home(text: str) -> tuple[float, float, float]:
     from gcs.cli import UsageError
+    from links.mavsim_autopilot import SITL_HOME
 
     parts = text.split(",")
     try:
@@ -57,7 +61,7 @@ def _home(text: str) -> tuple[float, float, float]:
     if not (-90 <= lat <= 90 and -180 <= lon <= 180):
         msg = f"--home {text!r}: latitude/longitude out of range"
         raise UsageError(msg)
-    return lat, lon, values[2] if len(values) == 3 else 0.0
+    return lat, lon, values[2] if len(values) == 3 else SITL_HOME.alt
 
 
 def run(args: argparse.Namespace) -> int:
@@ -68,12 +72,17 @@ def run(args: argparse.Namespace) -> int:
     from links import Origin, PadSpec
     from links.kinematics import LocalFrame
     from links.mavproto import parse_endpoint, signing_key_from
-    from links.mavsim import MavSim
+    from links.mavsim import MavSim, check_speedup
+    from links.mavsim_autopilot import SITL_HOME
     from maps.load import load_map
     from planners.energy import DEFAULT_PROFILE, load_profile
 
-    if not args.speedup > 0:
-        msg = f"--speedup {args.speedup}: must be > 0"
+    try:
+        check_speedup(args.speedup)
+    except ValueError as exc:
+        raise UsageError(f"--speedup: {exc}") from exc
+    if not args.ready_after >= 0:
+        msg = f"--ready-after {args.ready_after}: must be >= 0"
         raise UsageError(msg)
     if not 0.0 <= args.soc <= 1.0:
         msg = f"--soc {args.soc}: must be in [0, 1]"
@@ -95,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     profile = load_profile(args.drone or DEFAULT_PROFILE)
     city = load_map(args.map)
     lon0, lat0 = city.origin
-    home = _home(args.home) if args.home else (lat0, lon0, 0.0)
+    home = _home(args.home) if args.home else (lat0, lon0, SITL_HOME.alt)
     origin = Origin(lat0, lon0, home[2])
     frame = LocalFrame(origin)
     sx, sy, _ = frame.to_local(*home)
@@ -108,12 +117,11 @@ def run(args: argparse.Namespace) -> int:
             charge_per_s=b.pad.charge_per_s, charger=b.pad.charger, name=b.id,
         ))
     sim = MavSim(
-        args.listen, profile=profile, pads=pads, origin=origin, start=(sx, sy, 0.0),
-        soc=args.soc, speedup=args.speedup, signing_key=key, ready_after_s=args.ready_after,
+        args.listen, profile=profile, pads=pads, origin=origin, home_amsl=home[2],
+        start=(sx, sy, 0.0), soc=args.soc, speedup=args.speedup, signing_key=key,
+        ready_after_s=args.ready_after, battery=args.battery,
     )
     sim.params["SIM_DRAIN_FACTOR"] = args.drain_factor
-    sim.params["SIM_PAD_CHARGE"] = 1.0 if args.battery == "charges" else 0.0
-    sim.params["SIM_BATT_RESET"] = 0.0 if args.battery == "drains" else 1.0
     if args.fence:
         from links.kinematics import FenceZone
 

@@ -23,6 +23,7 @@ from links import CommandDenied, LandedState, LinkError, PadSpec, VehicleOptions
 from links.mavlink import MavlinkVehicle, MissionItem
 from links.mavsim import MavSim
 from planners.energy import PROFILES
+from tests.helpers_autopilot import Autopilot, auto_disarm, boot_sequence, fly_frames, wait_ready
 
 PROFILE = PROFILES["cbd-demo"]
 SPEEDUP = 40.0
@@ -102,7 +103,8 @@ def test_mavproxy_flies_the_simulator(sim: MavSim, tmp_path: Path) -> None:
         proc.stdin.flush()
 
     try:
-        wait_for(lambda: sim.stats["rx"] > 0 and sim._gcs_seen > 0, 15.0, "MAVProxy heartbeat")
+        wait_for(lambda: sim.stats["rx"] > 0 and sim.autopilot.gcs_seen_s is not None, 15.0,
+                 "MAVProxy heartbeat")
         wait_for(lambda: sim.copter.ready, 5.0, "EKF ready")
         say("mode guided")
         wait_for(lambda: s.mode == "GUIDED", 5.0, "GUIDED")
@@ -125,17 +127,29 @@ def test_mavproxy_flies_the_simulator(sim: MavSim, tmp_path: Path) -> None:
 
 
 def test_arming_refused_until_ready_and_below_reserve() -> None:
+    """As on SITL: an arm in GUIDED before the position estimate fails with ArduPilot's text;
+    one below the battery reserve fails too; then it arms."""
     port = free_port()
-    with MavSim(f"udpout:127.0.0.1:{port}", profile=PROFILE, speedup=1.0, ready_after_s=60.0) as s:
+    with MavSim(f"udpout:127.0.0.1:{port}", profile=PROFILE, speedup=5.0, ready_after_s=20.0) as s:
         conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
         try:
-            assert conn.wait_heartbeat(timeout=5) is not None
+            # stream requests made while the heartbeat says BOOT are lost, as on SITL
+            hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5,
+                                 condition="HEARTBEAT.system_status!=1")
+            assert hb is not None
+            assert command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                           mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1e5) == 0
             assert command(conn, mavlink.MAV_CMD_DO_SET_MODE, 1, 4) == mavlink.MAV_RESULT_ACCEPTED
+            TEXTS.clear()
             res = command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            assert res == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+            assert res == mavlink.MAV_RESULT_FAILED
+            assert "Arm: Need Position Estimate" in TEXTS
             sys_status = conn.recv_match(type="SYS_STATUS", blocking=True, timeout=2)
-            assert not sys_status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_GPS
-            s.copter.ready_after_s = 0.0
+            health = sys_status.onboard_control_sensors_health
+            assert not health & mavlink.MAV_SYS_STATUS_SENSOR_GPS
+            assert not health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+            assert not s.copter.state.armed
+            wait_for(lambda: s.autopilot.position_ok, 10.0, "the position estimate")
             assert command(conn, mavlink.MAV_CMD_BATTERY_RESET, 255, 5) == 0
             TEXTS.clear()
             assert command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 4  # FAILED
@@ -203,24 +217,43 @@ def test_fence_refuses_targets_inside_and_brakes(sim: MavSim, gcs: mavutil.mavfi
     assert hb is not None and hb.custom_mode == 17
 
 
-def test_gcs_heartbeat_loss_triggers_rtl() -> None:
+@pytest.mark.parametrize(("enable", "mode"), [(1, "RTL"), (5, "LAND")])
+def test_gcs_heartbeat_loss_triggers_the_failsafe(enable: int, mode: str) -> None:
+    """FS_GCS_ENABLE (1: RTL, 5: LAND) after FS_GCS_TIMEOUT vehicle seconds without a GCS
+    heartbeat, with ArduPilot's STATUSTEXT; off by default, as on SITL."""
     port = free_port()
     with MavSim(f"udpout:127.0.0.1:{port}", profile=PROFILE, speedup=SPEEDUP, ready_after_s=0.5,
-                gcs_timeout_s=1.0, start=(10.0, 10.0, 0.0)) as s:
+                start=(10.0, 10.0, 0.0)) as s:
+        assert s.params["FS_GCS_ENABLE"] == 0
         conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+
+        def beat() -> bool:
+            conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            return s.autopilot.position_ok
+
         try:
             conn.wait_heartbeat(timeout=5)
-            conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            for name, value in (("FS_GCS_ENABLE", enable), ("FS_GCS_TIMEOUT", 40.0)):
+                conn.mav.param_set_send(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
+                pv = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=2)
+                assert pv is not None and pv.param_id == name and pv.param_value == value
             assert command(conn, mavlink.MAV_CMD_DO_SET_MODE, 1, 4) == 0
-            wait_for(lambda: s.copter.ready, 5.0, "ready")
+            wait_for(beat, 5.0, "ready")
             assert command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-            conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            beat()
+            TEXTS.clear()
             assert command(conn, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 20) == 0
-            # no more GCS heartbeats: after 1 s the failsafe flies home and lands
-            wait_for(lambda: s.copter.mode == "RTL", 3.0, "RTL")
             st = s.copter.state
-            wait_for(lambda: st.landed is LandedState.ON_GROUND, 10.0, "landed at home")
-            assert math.hypot(st.x - 10.0, st.y - 10.0) < 1.0 and not st.armed
+            # no more GCS heartbeats: after 40 vehicle seconds (1 s wall) the failsafe acts
+            wait_for(lambda: s.copter.mode == mode, 5.0, mode)
+            assert st.landed is not LandedState.ON_GROUND and st.z > 5.0
+            text = conn.recv_match(type="STATUSTEXT", blocking=True, timeout=2,
+                                   condition="STATUSTEXT.text=='GCS Failsafe'")
+            assert text is not None and text.severity == mavlink.MAV_SEVERITY_WARNING
+            wait_for(lambda: st.landed is LandedState.ON_GROUND, 15.0, "landed")
+            assert not st.armed
+            if mode == "RTL":
+                assert math.hypot(st.x - 10.0, st.y - 10.0) < 1.0  # at home
         finally:
             conn.close()
 
@@ -307,6 +340,8 @@ def test_cli_prints_url_first_and_serves() -> None:
         (["--listen", "serial:/dev/ttyS0"], "--listen"),
         (["--home", "95,0"], "--home"),
         (["--speedup", "0"], "--speedup"),
+        (["--speedup", "100000"], "limit"),
+        (["--ready-after", "-1"], "--ready-after"),
     ],
 )
 def test_cli_bad_input_exits_2(
@@ -339,3 +374,105 @@ def test_goto_into_fence_via_backend_raises(sim: MavSim) -> None:
             await v.close()
 
     asyncio.run(go())
+
+
+# --- faithful to ArduCopter SITL (the same scenarios run on SITL in tests/sitl/) ---------------
+def _autopilot(sim: MavSim) -> Autopilot:
+    return Autopilot.connect(sim.url.removeprefix("mavlink:"))
+
+
+def test_boot_sequence_is_sitls() -> None:
+    """Heartbeats only until asked; an early arm refused with ArduPilot's text; the EKF origin
+    and the pre-arm bit (in STABILIZE) before the position estimate; EKF flags none ->
+    attitude/velocity -> position; GLOBAL_POSITION_INT zeros before the origin; home 584 m."""
+    with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=5.0, ready_after_s=12.0) as sim:
+        ap = _autopilot(sim)
+        try:
+            rec = boot_sequence(ap, timeout_s=20.0)
+        finally:
+            ap.close()
+    assert rec.telemetry_before_asking == []
+    assert rec.early_arm == mavlink.MAV_RESULT_FAILED
+    assert "Arm: Need Position Estimate" in rec.early_arm_texts
+    assert rec.milestones == ["origin", "prearm", "position"]
+    assert rec.ekf_flags[-2:] == [0xA7, 0x33F]
+    assert rec.zero_position_before_origin
+    assert rec.origin_alt_m == pytest.approx(584.0) and rec.home_alt_m == pytest.approx(584.0)
+    texts = [t for _, t in ap.texts]
+    order = ["EKF3 IMU0 initialised", "EKF3 IMU0 origin set", "EKF3 IMU0 is using GPS"]
+    assert [texts.index(t) for t in order] == sorted(texts.index(t) for t in order)
+
+
+def test_frames_of_position_targets_are_sitls() -> None:
+    """RELATIVE_ALT targets above home, GLOBAL_INT in AMSL, LOCAL_NED from the EKF origin
+    (where it booted, here 25 m east of the map origin, on a home 584 m AMSL)."""
+    with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=SPEEDUP, ready_after_s=2.0,
+                start=(25.0, 0.0, 0.0)) as sim:
+        ap = _autopilot(sim)
+        try:
+            wait_ready(ap, 10.0)
+            where = fly_frames(ap)
+            home = ap.last["HOME_POSITION"]
+            g = ap.last["GLOBAL_POSITION_INT"]
+        finally:
+            ap.close()
+        s = sim.copter.state
+    assert home.altitude == pytest.approx(584_000, abs=10)
+    assert where["relative"][:2] == pytest.approx((15.0, 30.0), abs=1.0)
+    assert where["amsl"][0] == pytest.approx(20.0, abs=0.5)
+    assert where["local_ned"] == pytest.approx((8.0, 10.0, 0.0, -8.0), abs=1.0)
+    assert g.alt / 1000 == pytest.approx(584.0 + s.z, abs=0.2)  # AMSL
+    assert (s.x, s.y) == pytest.approx((25.0, 10.0), abs=1.0)  # NED is from the boot point
+
+
+def test_set_gps_global_origin_is_ignored_once_set_and_terrain_frame_is_amsl() -> None:
+    with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=SPEEDUP, ready_after_s=1.0) as sim:
+        ap = _autopilot(sim)
+        try:
+            wait_ready(ap, 10.0)
+            before = sim.autopilot.ekf_origin
+            ap.conn.mav.set_gps_global_origin_send(1, int(-35.0e7), int(149.0e7), 100_000, 0)
+            ap.pump(0.3)
+            assert sim.autopilot.ekf_origin == before
+            assert ap.last["GPS_GLOBAL_ORIGIN"].latitude == round(sim.origin.lat * 1e7)
+            ap.set_mode(4)
+            assert ap.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+            assert ap.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10.0) == 0
+            ap.wait(lambda: sim.copter.state.landed is LandedState.IN_AIR, 10.0, "airborne")
+            home = ap.last["HOME_POSITION"]
+            # 12 m "above terrain": SITL has no terrain data and flies it into the ground
+            ap.conn.mav.set_position_target_global_int_send(
+                0, 1, 1, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, 0b110111111000,
+                home.latitude, home.longitude, 12.0, 0, 0, 0, 0, 0, 0, 0, 0)
+            ap.wait(lambda: sim.copter.state.landed is LandedState.ON_GROUND, 10.0, "ground")
+            assert sim.copter.state.armed  # a GUIDED touchdown: armed until DISARM_DELAY
+            ap.wait(lambda: not ap.armed, 5.0, "the auto-disarm")
+        finally:
+            ap.close()
+
+
+def test_auto_disarm_after_disarm_delay_on_the_ground() -> None:
+    with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=SPEEDUP, ready_after_s=1.0) as sim:
+        ap = _autopilot(sim)
+        try:
+            wait_ready(ap, 10.0)
+            delay, texts = auto_disarm(ap)
+        finally:
+            ap.close()
+    assert delay == pytest.approx(10.0, abs=1.0)  # vehicle seconds (DISARM_DELAY)
+    assert "Disarming motors" in texts
+
+
+def test_battery_only_drains_and_resets_by_default() -> None:
+    sim = MavSim("udpin:127.0.0.1:0", profile=PROFILE)
+    assert sim.params["SIM_PAD_CHARGE"] == 0 and sim.params["SIM_BATT_RESET"] == 1
+    assert MavSim("udpin:127.0.0.1:0", battery="charges").params["SIM_PAD_CHARGE"] == 1
+    assert sim.origin.alt == 584.0
+
+
+def test_speedup_above_the_limit_is_refused() -> None:
+    from links.mavsim import MAX_SPEEDUP, SpeedupTooHigh
+
+    MavSim("udpin:127.0.0.1:0", speedup=MAX_SPEEDUP)
+    with pytest.raises(SpeedupTooHigh, match=f"limit of {MAX_SPEEDUP:g}x"):
+        MavSim("udpin:127.0.0.1:0", speedup=MAX_SPEEDUP * 1.5)
