@@ -254,15 +254,20 @@ class MavSim:
                 with self.lock:
                     for peer, m in received:
                         self._dispatch(peer, m)
-                    before = (self.copter.state.armed, self.copter.mode)
+                    before = self._status()
                     self._physics()
-                    if (self.copter.state.armed, self.copter.mode) != before:
-                        self._announce()  # a touchdown disarm, a failsafe, a fence brake
+                    if self._status() != before:
+                        self._announce()  # a touchdown disarm, a failsafe, a brake, booted
                     self._streams()
             except OSError:
                 if self._stop.is_set():
                     break
                 time.sleep(0.01)
+
+    def _status(self) -> tuple[bool, str, bool, bool]:
+        """What the heartbeat shows: armed, mode, booting, failsafe."""
+        ap = self.autopilot
+        return self.copter.state.armed, self.copter.mode, ap.booting, ap.gcs_failsafe
 
     def _physics(self) -> None:
         target = self.clock.now()

@@ -197,9 +197,11 @@ class Autopilot:
         if c.state.armed:
             return []
         reasons = []
-        if self.stage < Boot.PREARM:
+        if self.stage < Boot.ORIGIN:  # as SITL answers in its first 20 s
+            reasons += ["Arm: Accels inconsistent", "Arm: GPS 1: Bad fix"]
+        elif self.stage < Boot.PREARM:
             reasons.append("Arm: Gyros inconsistent")
-        if c.mode in POSITION_MODES and not self.position_ok:
+        if self.stage >= Boot.ORIGIN and c.mode in POSITION_MODES and not self.position_ok:
             reasons.append("Arm: Need Position Estimate")
         if self.gcs_failsafe:
             reasons.append("PreArm: GCS failsafe on")

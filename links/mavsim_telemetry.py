@@ -141,16 +141,17 @@ def battery_status(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
 
 
 def global_position_int(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
-    """GLOBAL_POSITION_INT: alt AMSL, relative_alt above home; all zeros before the EKF origin
-    (as SITL sends it)."""
+    """GLOBAL_POSITION_INT: alt AMSL, relative_alt above home. As on SITL: all zeros until the
+    GPS has a fix, relative_alt 0 until home is set."""
     s = sim.copter.state
-    if sim.autopilot.stage < Boot.ORIGIN:
+    ap = sim.autopilot
+    if ap.stage < Boot.GPS:
         return mav.global_position_int_encode(_boot_ms(sim), 0, 0, 0, 0, 0, 0, 0, 0)
     lat, lon, alt = sim.frame.to_geodetic(s.x, s.y, s.z)
+    rel = s.z - sim.copter.home[2] if ap.home_set else 0.0
     return mav.global_position_int_encode(
-        _boot_ms(sim), int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
-        int((s.z - sim.copter.home[2]) * 1000), int(s.vy * 100), int(s.vx * 100),
-        int(-s.vz * 100), int(s.heading_deg * 100) % 36000,
+        _boot_ms(sim), int(lat * 1e7), int(lon * 1e7), int(alt * 1000), int(rel * 1000),
+        int(s.vy * 100), int(s.vx * 100), int(-s.vz * 100), int(s.heading_deg * 100) % 36000,
     )
 
 

@@ -34,6 +34,7 @@ class Autopilot:
 
     conn: Any
     last: dict[str, Msg] = field(default_factory=dict)
+    first: dict[str, Msg] = field(default_factory=dict)
     texts: list[tuple[float, str]] = field(default_factory=list)  # (vehicle s, text)
     acks: list[tuple[int, int]] = field(default_factory=list)  # (command, result)
     boot_s: float = 0.0  # the latest vehicle time seen
@@ -72,6 +73,7 @@ class Autopilot:
         if t == "BAD_DATA" or (t == "HEARTBEAT" and m.get_srcSystem() != 1):
             return
         self.last[t] = m
+        self.first.setdefault(t, m)
         if hasattr(m, "time_boot_ms"):
             self.boot_s = max(self.boot_s, m.time_boot_ms / 1000.0)
         if t == "STATUSTEXT":
@@ -134,8 +136,10 @@ class BootRecord:
     milestones: list[str]  # first "prearm", "origin", "position", in the order they came
     ekf_flags: list[int]  # the distinct EKF_STATUS_REPORT flag values, in order
     early_arm: int  # MAV_RESULT of an arm in GUIDED right after the rates were set
-    early_arm_texts: list[str]
-    zero_position_before_origin: bool
+    early_arm_texts: list[str]  # its "Arm: ..." STATUSTEXTs
+    origin_arm: int  # and of one in GUIDED once the EKF origin is set (no position yet)
+    origin_arm_texts: list[str]
+    zero_position_before_origin: bool  # a GLOBAL_POSITION_INT of zeros came first
     origin_alt_m: float
     home_alt_m: float
 
@@ -148,14 +152,16 @@ def boot_sequence(ap: Autopilot, timeout_s: float = 60.0) -> BootRecord:
                                                     "TIMESYNC", "COMMAND_ACK"))
     ap.request_streams()
     ap.set_mode(GUIDED)
-    n = len(ap.texts)
-    early = ap.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    ap.pump(0.3)
-    early_texts = [t for _, t in ap.texts[n:]]
+    early, early_texts = _try_arm(ap)
+    ap.wait(lambda: "GLOBAL_POSITION_INT" in ap.last, 5.0, "GLOBAL_POSITION_INT")
+    first = ap.first["GLOBAL_POSITION_INT"]
+    zero_first = not (first.lat or first.lon or first.alt)
+    ap.wait(lambda: "GPS_GLOBAL_ORIGIN" in ap.last, timeout_s, "the EKF origin")
+    assert not ap.position_ok, "position estimate already with the origin: boot too fast"
+    at_origin, origin_texts = _try_arm(ap)
     ap.set_mode(STABILIZE)
-    milestones: list[str] = []
+    milestones: list[str] = ["origin"]
     flags: list[int] = []
-    zero_before_origin = True
     end = time.monotonic() + timeout_s
     while len(milestones) < 3:
         assert time.monotonic() < end, f"boot incomplete: {milestones}"
@@ -172,14 +178,19 @@ def boot_sequence(ap: Autopilot, timeout_s: float = 60.0) -> BootRecord:
         for name, now in seen.items():
             if now and name not in milestones:
                 milestones.append(name)
-        g = ap.last.get("GLOBAL_POSITION_INT")
-        if "origin" not in milestones and g is not None and (g.lat or g.lon or g.alt):
-            zero_before_origin = False
     ap.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
     ap.wait(lambda: "HOME_POSITION" in ap.last, 5.0, "HOME_POSITION")
-    return BootRecord(before, milestones, flags, early, early_texts, zero_before_origin,
+    return BootRecord(before, milestones, flags, early, early_texts, at_origin, origin_texts,
+                      zero_first,
                       ap.last["GPS_GLOBAL_ORIGIN"].altitude / 1000.0,
                       ap.last["HOME_POSITION"].altitude / 1000.0)
+
+
+def _try_arm(ap: Autopilot) -> tuple[int, list[str]]:
+    n = len(ap.texts)
+    result = ap.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    ap.pump(0.2)
+    return result, [t for _, t in ap.texts[n:] if t.startswith("Arm: ")]
 
 
 def wait_ready(ap: Autopilot, timeout_s: float = 60.0) -> None:

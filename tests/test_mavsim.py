@@ -139,14 +139,18 @@ def test_arming_refused_until_ready_and_below_reserve() -> None:
             assert hb is not None
             assert command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                            mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1e5) == 0
+            sys_status = conn.recv_match(type="SYS_STATUS", blocking=True, timeout=2)
+            assert not sys_status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_GPS
             assert command(conn, mavlink.MAV_CMD_DO_SET_MODE, 1, 4) == mavlink.MAV_RESULT_ACCEPTED
+            # the EKF origin is set (GPS and AHRS bits up), the position estimate is not
+            wait_for(lambda: s.autopilot.ekf_origin is not None, 10.0, "the EKF origin")
             TEXTS.clear()
             res = command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             assert res == mavlink.MAV_RESULT_FAILED
             assert "Arm: Need Position Estimate" in TEXTS
+            conn.recv_match(type="SYS_STATUS", blocking=True, timeout=2)
             sys_status = conn.recv_match(type="SYS_STATUS", blocking=True, timeout=2)
             health = sys_status.onboard_control_sensors_health
-            assert not health & mavlink.MAV_SYS_STATUS_SENSOR_GPS
             assert not health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
             assert not s.copter.state.armed
             wait_for(lambda: s.autopilot.position_ok, 10.0, "the position estimate")
@@ -384,16 +388,20 @@ def _autopilot(sim: MavSim) -> Autopilot:
 def test_boot_sequence_is_sitls() -> None:
     """Heartbeats only until asked; an early arm refused with ArduPilot's text; the EKF origin
     and the pre-arm bit (in STABILIZE) before the position estimate; EKF flags none ->
-    attitude/velocity -> position; GLOBAL_POSITION_INT zeros before the origin; home 584 m."""
-    with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=5.0, ready_after_s=12.0) as sim:
+    attitude/velocity -> position; GLOBAL_POSITION_INT zeros before the GPS fix; home 584 m."""
+    from links.mavsim_autopilot import SITL_BOOT_S
+
+    with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=8.0,
+                ready_after_s=SITL_BOOT_S) as sim:
         ap = _autopilot(sim)
         try:
             rec = boot_sequence(ap, timeout_s=20.0)
         finally:
             ap.close()
     assert rec.telemetry_before_asking == []
-    assert rec.early_arm == mavlink.MAV_RESULT_FAILED
-    assert "Arm: Need Position Estimate" in rec.early_arm_texts
+    assert rec.early_arm == mavlink.MAV_RESULT_FAILED and rec.early_arm_texts
+    assert rec.origin_arm == mavlink.MAV_RESULT_FAILED
+    assert "Arm: Need Position Estimate" in rec.origin_arm_texts
     assert rec.milestones == ["origin", "prearm", "position"]
     assert rec.ekf_flags[-2:] == [0xA7, 0x33F]
     assert rec.zero_position_before_origin
