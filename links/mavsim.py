@@ -12,8 +12,8 @@ The jobs live in their own modules: the transport (``mavsim_link``), the autopil
 AUTO (``mavsim_mission``). A Skyway extension carries a no-fly zone's floor and ceiling
 (``docs/links.md``) in the fence items' reserved param3/param4, which ArduPilot ignores.
 
-Stream rates are wall-clock (what a GCS sees); the autopilot's clock (``time_boot_ms``, the
-boot, DISARM_DELAY, FS_GCS_TIMEOUT, loiter times) runs ``speedup`` times faster, as on SITL.
+The autopilot's clock (``time_boot_ms``, the boot, DISARM_DELAY, FS_GCS_TIMEOUT, loiter times
+and, as on SITL, the stream rates) runs ``speedup`` times faster than the wall clock.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ __all__ = [
 Msg = Any  # a pymavlink MAVLink_message (untyped library)
 # The highest speedup at which a delivery through the simulator still matches the same
 # delivery at a low speedup (same stops, SoC within 0.01); measured by bench/mavsim_speed.py.
-MAX_SPEEDUP = 60.0
+MAX_SPEEDUP = 20.0
 BATTERY_KINDS = ("charges", "resets", "drains")
 # Where the local frame is without ``origin`` (the clients' default map origin, Sydney); the
 # ground there is at SITL's home altitude unless ``home_amsl`` says otherwise.
@@ -104,6 +104,7 @@ class MavSim:
         compid: int = 1,
         legacy_streams: bool = False,
         silent_message_interval: bool = False,
+        wall_rates: bool = False,
     ) -> None:
         check_speedup(speedup)
         if battery not in BATTERY_KINDS:
@@ -112,6 +113,7 @@ class MavSim:
         self.link = Transport(listen, sysid=sysid, compid=compid, signing_key=signing_key)
         self.listen = listen
         self.legacy_streams = legacy_streams  # old firmware: no SET_MESSAGE_INTERVAL
+        self.wall_rates = wall_rates  # stream rates in wall Hz instead of SITL's vehicle Hz
         # a firmware that drops SET_MESSAGE_INTERVAL without any ack (the "ignored" case)
         self.silent_message_interval = silent_message_interval
         self.profile = profile or PROFILES[DEFAULT_PROFILE]
@@ -306,13 +308,14 @@ class MavSim:
         self._next_due.pop(mid, None)
 
     def _streams(self) -> None:
-        now = time.monotonic()
+        """Send what is due; rates count vehicle seconds as on SITL (``wall_rates``: wall)."""
+        now = time.monotonic() if self.wall_rates else self.copter.state.time_s
         for mid, hz in self.rates.items():
             if hz <= 0:
                 continue
-            due = self._next_due.get(mid, 0.0)
-            if now >= due:
-                self._next_due[mid] = max(due + 1.0 / hz, now) if due else now + 1.0 / hz
+            due = self._next_due.get(mid)
+            if due is None or now >= due:
+                self._next_due[mid] = now + 1.0 / hz if due is None else max(due + 1.0 / hz, now)
                 self._broadcast_message(mid)
         self._flush_texts()
 

@@ -4,7 +4,7 @@ stream rates a ground station asks for.
 As on ArduCopter SITL, nothing but the heartbeat is sent until a ground station asks
 (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM, REQUEST_MESSAGE); an encoder returns None for a
 message that does not exist yet (HOME_POSITION before home is set, LOCAL_POSITION_NED before the
-position estimate). Rates are wall-clock Hz here; SITL's run on vehicle time.
+position estimate). Rates count vehicle seconds, as on SITL (``MavSim(wall_rates=True)``: wall).
 """
 
 from __future__ import annotations

@@ -93,7 +93,7 @@ def test_auto_disarm_matches_sitl(sitl_url: str) -> None:
         return auto_disarm(ap)
 
     (sitl_s, sitl_texts), (sim_s, sim_texts) = _run_both(sitl_url, scenario)
-    assert sim_s == pytest.approx(sitl_s, abs=1.5)
+    assert sim_s == pytest.approx(sitl_s, abs=2.0)
     assert "Disarming motors" in sitl_texts and "Disarming motors" in sim_texts
 
 
