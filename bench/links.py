@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from links import VehicleOptions  # noqa: E402
 from links.mavlink import MavlinkVehicle  # noqa: E402
-from links.mavsim import DEFAULT_RATES_HZ, MavSim  # noqa: E402
+from links.mavsim import DEFAULT_RATES_HZ, MAX_SPEEDUP, MavSim  # noqa: E402
 from planners.energy import PROFILES  # noqa: E402
 
 PROFILE = PROFILES["cbd-demo"]
@@ -49,10 +49,12 @@ def command(conn: mavutil.mavfile, cmd: int, *params: float) -> float:
             return time.perf_counter() - t0
 
 
-def real_time_factor(speedup: float = 50.0, hz: float = 50.0, seconds: float = 6.0) -> float:
-    """Simulated seconds per wall second while streaming every message at ``hz`` and flying."""
+def real_time_factor(speedup: float = MAX_SPEEDUP, hz: float = 50.0, seconds: float = 6.0) -> float:
+    """Simulated seconds per wall second while streaming every message at ``hz`` (wall) and
+    flying, at the simulator's highest speedup."""
     port = free_port()
-    sim = MavSim(f"udpout:127.0.0.1:{port}", profile=PROFILE, speedup=speedup, ready_after_s=1.0)
+    sim = MavSim(f"udpout:127.0.0.1:{port}", profile=PROFILE, speedup=speedup, ready_after_s=1.0,
+                 wall_rates=True)
     with sim:
         conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
         conn.wait_heartbeat(timeout=5)
@@ -211,8 +213,9 @@ def fuzz(total: int = 1_000_000, seed: int = 1) -> tuple[int, int]:
 
 def main() -> None:
     rtf = real_time_factor()
-    print(f"simulator real-time factor at --speedup 50, 50 Hz telemetry: {rtf:.1f}x "
-          f"({'ok' if rtf >= 45 else 'BELOW'} the 45x floor)")
+    floor = 0.9 * MAX_SPEEDUP
+    print(f"simulator real-time factor at --speedup {MAX_SPEEDUP:g}, 50 Hz telemetry: {rtf:.1f}x "
+          f"({'ok' if rtf >= floor else 'BELOW'} the {floor:g}x floor)")
     med, p95 = command_latency()
     print(f"COMMAND_LONG round trip (pymavlink client, loopback UDP): median {med:.2f} ms, "
           f"p95 {p95:.2f} ms")
