@@ -149,6 +149,7 @@ class MavSim:
         self.rates: dict[int, float] = dict(BOOT_RATES_HZ)
         self._next_due: dict[int, float] = {}
         self._replies: list[tuple[Peer, int]] = []
+        self._powered = False  # the boot has begun (tcpin: once a client has connected)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._wall_start = 0.0
@@ -272,8 +273,13 @@ class MavSim:
         return self.copter.state.armed, self.copter.mode, ap.booting, ap.gcs_failsafe
 
     def _physics(self) -> None:
-        target = self.clock.now()
         c = self.copter
+        if not self._powered:  # SITL boots when its first TCP client connects
+            self.clock.rebase(c.state.time_s)
+            if self.link.kind == "tcpin" and not self.link.peers:
+                return
+            self._powered = True
+        target = self.clock.now()
         lag = target - c.state.time_s
         if lag > 2.0 * self.speedup:  # more than 2 s of wall behind: let the clock slip
             lag = 2.0 * self.speedup

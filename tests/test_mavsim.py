@@ -486,3 +486,19 @@ def test_speedup_above_the_limit_is_refused() -> None:
     MavSim("udpin:127.0.0.1:0", speedup=MAX_SPEEDUP)
     with pytest.raises(SpeedupTooHigh, match=f"limit of {MAX_SPEEDUP:g}x"):
         MavSim("udpin:127.0.0.1:0", speedup=MAX_SPEEDUP * 1.5)
+
+
+def test_tcp_boot_waits_for_the_first_client_and_zero_boot_is_ready_at_once() -> None:
+    """As SITL: over TCP the boot starts when the first client connects. ``ready_after_s=0``
+    (the fast mode) has the position estimate, home and origin from the first moment."""
+    with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=SPEEDUP) as sim:
+        time.sleep(0.3)  # 6 vehicle seconds of a 3 s boot, if it were running
+        assert sim.copter.state.time_s == 0.0 and not sim.autopilot.position_ok
+        ap = _autopilot(sim)
+        try:
+            ap.wait(lambda: sim.autopilot.position_ok, 5.0, "the boot once connected")
+        finally:
+            ap.close()
+    fast = MavSim("udpin:127.0.0.1:0", profile=PROFILE, ready_after_s=0.0)
+    assert fast.autopilot.position_ok and fast.autopilot.home_set
+    assert fast.autopilot.ekf_origin == (0.0, 0.0, 0.0)
