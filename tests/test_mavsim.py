@@ -502,3 +502,65 @@ def test_tcp_boot_waits_for_the_first_client_and_zero_boot_is_ready_at_once() ->
     fast = MavSim("udpin:127.0.0.1:0", profile=PROFILE, ready_after_s=0.0)
     assert fast.autopilot.position_ok and fast.autopilot.home_set
     assert fast.autopilot.ekf_origin == (0.0, 0.0, 0.0)
+
+
+def _upload_mission(ap: Autopilot, items: list[tuple[int, int, float, float, float, float]]) -> int:
+    """Upload (frame, command, param1, x, y, z) items over the mission protocol (seq 0 is
+    home); the MISSION_ACK's result."""
+    conn = ap.conn
+    conn.mav.mission_count_send(1, 1, len(items), mavlink.MAV_MISSION_TYPE_MISSION)
+    sent = 0
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end:
+        m = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"],
+                            blocking=True, timeout=0.5)
+        if m is None:
+            continue
+        if m.get_type() == "MISSION_ACK":
+            assert sent == len(items)
+            return int(m.type)
+        frame, cmd, p1, lat, lon, z = items[m.seq]
+        conn.mav.mission_item_int_send(1, 1, m.seq, frame, cmd, 0, 1, p1, 0, 0, 0,
+                                       round(lat * 1e7), round(lon * 1e7), z,
+                                       mavlink.MAV_MISSION_TYPE_MISSION)
+        sent = max(sent, m.seq + 1)
+    raise AssertionError("mission upload timed out")
+
+
+def test_auto_mission_items_in_amsl_and_relative_frames() -> None:
+    """Mission items in MAV_FRAME_GLOBAL_INT are AMSL and in GLOBAL_RELATIVE_ALT_INT above
+    home (584 m AMSL here), as SITL reads them."""
+    with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=SPEEDUP, ready_after_s=0.5) as sim:
+        ap = _autopilot(sim)
+        f = sim.frame
+        try:
+            wait_ready(ap, 10.0)
+            home = f.to_geodetic(0.0, 0.0, 0.0)
+            a, b = f.to_geodetic(30.0, 0.0, 0.0), f.to_geodetic(30.0, 30.0, 0.0)
+            rel, amsl = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL_INT
+            items = [
+                (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_WAYPOINT, 0, home[0], home[1],
+                 584.0),
+                (rel, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 10.0),
+                (amsl, mavlink.MAV_CMD_NAV_WAYPOINT, 0, a[0], a[1], 584.0 + 25.0),
+                (rel, mavlink.MAV_CMD_NAV_LOITER_TIME, 20.0, b[0], b[1], 15.0),
+                (rel, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0.0),
+            ]
+            assert _upload_mission(ap, items) == mavlink.MAV_MISSION_ACCEPTED
+            ap.set_mode(4)
+            assert ap.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+            ap.set_mode(3)  # AUTO
+            s = sim.copter.state
+            highest = 0.0
+
+            def at_b() -> bool:
+                nonlocal highest
+                highest = max(highest, s.z)
+                return sim.mission_seq == 3 and math.dist((s.x, s.y), (30.0, 30.0)) < 1.0
+
+            ap.wait(at_b, 20.0, "the loiter item")
+            assert 24.0 < highest < 26.0  # the AMSL item: 25 m above the 584 m ground
+            assert s.z == pytest.approx(15.0, abs=0.5)  # the relative one: 15 m above home
+            ap.wait(lambda: s.landed is LandedState.ON_GROUND, 30.0, "landed")
+        finally:
+            ap.close()
