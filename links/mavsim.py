@@ -329,6 +329,9 @@ class MavSim:
         self.link.broadcast(lambda mav: encode(self, mav, mid))
 
     def _flush_texts(self) -> None:
+        ap = self.autopilot
+        while ap.to_announce:
+            self._broadcast_message(ap.to_announce.pop(0))
         c = self.copter
         while c.texts:
             sev, text = c.texts.pop(0)
@@ -391,9 +394,7 @@ class MavSim:
     def _on_set_origin(self, peer: Peer, m: Msg) -> None:
         # SITL sets its EKF origin from GPS and then ignores this, without a reply
         x, y, z = self.frame.to_local(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1000.0)
-        if self.autopilot.set_origin(x, y, z):
-            msg = encode(self, peer.mav, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
-            self.link.send(peer, msg)
+        self.autopilot.set_origin(x, y, z)  # announced to every GCS when taken
 
     def _on_param(self, peer: Peer, m: Msg) -> None:
         names = sorted(self.params)

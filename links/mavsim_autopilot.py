@@ -106,6 +106,8 @@ class Autopilot:
         self.gcs_failsafe = False
         self._ground_since: float | None = None
         self._prearm_shown = 0.0
+        # messages to send every GCS now (ArduPilot tells them when home or the origin is set)
+        self.to_announce: list[int] = []
         self.advance_boot()
 
     # --- start-up ---------------------------------------------------------------------------
@@ -127,6 +129,7 @@ class Autopilot:
         s = self.copter.state
         if self.ekf_origin is None:
             self.ekf_origin = (s.x, s.y, s.z)
+            self.to_announce.append(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
         if not self.home_set:
             self.set_home(s.x, s.y)
 
@@ -157,12 +160,14 @@ class Autopilot:
         """Home at (x, y) on the ground (local z 0: the ground's AMSL is the frame's origin)."""
         self.copter.home = (x, y, 0.0)
         self.home_set = True
+        self.to_announce.append(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
 
     def set_origin(self, x: float, y: float, z: float) -> bool:
         """SET_GPS_GLOBAL_ORIGIN: taken only while the EKF has none (SITL ignores it after)."""
         if self.ekf_origin is not None:
             return False
         self.ekf_origin = (x, y, z)
+        self.to_announce.append(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
         return True
 
     def home_amsl(self) -> float:

@@ -253,3 +253,28 @@ def fly_frames(ap: Autopilot) -> dict[str, tuple[float, float, float, float]]:
             "LOCAL_NED (10, 0, -8)")
     out["local_ned"] = ap.where()
     return out
+
+
+@dataclass
+class HomeRecord:
+    """How home and the EKF origin are answered before and after they exist."""
+
+    get_home_early: int  # MAV_RESULT of MAV_CMD_GET_HOME_POSITION before home is set
+    request_home_early: int  # of MAV_CMD_REQUEST_MESSAGE(HOME_POSITION) then
+    home_sent_early: bool  # whether a HOME_POSITION came with it
+    announced: list[str]  # what came unasked once they were set (no streams requested)
+    get_home_late: int
+
+
+def home_requests(ap: Autopilot, timeout_s: float = 60.0) -> HomeRecord:
+    """Ask for home before it exists, then wait, asking for no stream, for what comes."""
+    ap.wait(lambda: ap.last["HEARTBEAT"].system_status != mavlink.MAV_STATE_BOOT, 20.0,
+            "heartbeat past BOOT")
+    early = ap.command(mavlink.MAV_CMD_GET_HOME_POSITION)
+    request = ap.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+    ap.pump(0.3)
+    sent_early = "HOME_POSITION" in ap.last
+    wanted = ("GPS_GLOBAL_ORIGIN", "HOME_POSITION")
+    ap.wait(lambda: all(t in ap.last for t in wanted), timeout_s, "home and origin, unasked")
+    late = ap.command(mavlink.MAV_CMD_GET_HOME_POSITION)
+    return HomeRecord(early, request, sent_early, sorted(t for t in wanted if t in ap.last), late)

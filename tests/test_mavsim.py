@@ -23,7 +23,14 @@ from links import CommandDenied, LandedState, LinkError, PadSpec, VehicleOptions
 from links.mavlink import MavlinkVehicle, MissionItem
 from links.mavsim import MavSim
 from planners.energy import PROFILES
-from tests.helpers_autopilot import Autopilot, auto_disarm, boot_sequence, fly_frames, wait_ready
+from tests.helpers_autopilot import (
+    Autopilot,
+    auto_disarm,
+    boot_sequence,
+    fly_frames,
+    home_requests,
+    wait_ready,
+)
 
 PROFILE = PROFILES["cbd-demo"]
 SPEEDUP = 20.0
@@ -564,3 +571,18 @@ def test_auto_mission_items_in_amsl_and_relative_frames() -> None:
             ap.wait(lambda: s.landed is LandedState.ON_GROUND, 30.0, "landed")
         finally:
             ap.close()
+
+
+def test_home_and_origin_before_and_after_they_exist() -> None:
+    """As SITL: GET_HOME_POSITION fails and REQUEST_MESSAGE sends nothing before home is set;
+    then HOME_POSITION and GPS_GLOBAL_ORIGIN come unasked."""
+    with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=5.0, ready_after_s=20.0) as sim:
+        ap = _autopilot(sim)
+        try:
+            rec = home_requests(ap, timeout_s=10.0)
+        finally:
+            ap.close()
+    assert rec.get_home_early == mavlink.MAV_RESULT_FAILED
+    assert rec.request_home_early == mavlink.MAV_RESULT_ACCEPTED and not rec.home_sent_early
+    assert rec.announced == ["GPS_GLOBAL_ORIGIN", "HOME_POSITION"]
+    assert rec.get_home_late == mavlink.MAV_RESULT_ACCEPTED

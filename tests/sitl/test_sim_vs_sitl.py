@@ -22,6 +22,7 @@ from tests.helpers_autopilot import (
     auto_disarm,
     boot_sequence,
     fly_frames,
+    home_requests,
     wait_ready,
 )
 
@@ -69,6 +70,17 @@ def test_boot_sequence_matches_sitl(sitl_url: str) -> None:
     assert sitl.zero_position_before_origin and sim.zero_position_before_origin
     assert sim.home_alt_m == pytest.approx(sitl.home_alt_m, abs=0.5)
     assert sim.origin_alt_m == pytest.approx(sitl.origin_alt_m, abs=0.5)
+
+
+def test_home_and_origin_requests_match_sitl(sitl_url: str) -> None:
+    """Before home exists GET_HOME_POSITION fails and REQUEST_MESSAGE(HOME_POSITION) is
+    accepted with nothing sent; once set, home and the origin come to the GCS unasked."""
+    sitl, sim = _run_both(sitl_url, home_requests)
+    assert sitl.get_home_early == sim.get_home_early == mavlink.MAV_RESULT_FAILED
+    assert sitl.request_home_early == sim.request_home_early == mavlink.MAV_RESULT_ACCEPTED
+    assert not sitl.home_sent_early and not sim.home_sent_early
+    assert sitl.announced == sim.announced == ["GPS_GLOBAL_ORIGIN", "HOME_POSITION"]
+    assert sitl.get_home_late == sim.get_home_late == mavlink.MAV_RESULT_ACCEPTED
 
 
 def test_position_target_frames_match_sitl(sitl_url: str) -> None:
