@@ -15,7 +15,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gcs.cli import positive_number
-from gcs.vehicle_setup import AT_SOURCE_M, choose_roof_landing, source_offset
+from gcs.vehicle_setup import (
+    AT_SOURCE_M,
+    choose_roof_landing,
+    ground_start_request,
+    source_offset,
+)
 from planners.registry import default_planner
 
 if TYPE_CHECKING:
@@ -195,6 +200,9 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     try:
         res = asyncio.run(_fly_async(args, vehicle, graph, profile, name, request, result, log,
                                      opts))
+    except _Infeasible as exc:
+        log.write({"kind": "aborted", "reason": str(exc), "cause": "plan"})
+        return _infeasible(args, exc.result)
     finally:
         log.close()
     if args.json:
@@ -231,6 +239,7 @@ async def _fly_async(
     import signal
 
     from gcs.runner import MissionError, MissionRunner, RunnerOptions
+    from planners.plan import Plan
 
     if hasattr(vehicle, "set_mission_pads"):  # Tello EDU: re-centre by the map's mission pads
         vehicle.set_mission_pads({
@@ -265,6 +274,14 @@ async def _fly_async(
         if roof.reason is not None:
             display.note(f"roof policy {roof.policy}: {roof.reason}")
             log.write({"kind": "roof_policy", "policy": roof.policy, "reason": roof.reason})
+            # it climbs from the ground first: plan with what the climb leaves
+            request = ground_start_request(request, profile, float(src["z"]), args.fly_clearance)
+            again = _replan(args, graph, profile, planner, request)
+            if not isinstance(again, Plan):
+                raise _Infeasible(again)
+            plan = again
+            log.write({"kind": "replanned_for_ground_start", "soc": request.soc,
+                       "plan": plan.to_json()})
         if hasattr(vehicle, "payload_kg"):
             vehicle.payload_kg = request.payload_kg
         if args.headwind != 1.0 and hasattr(vehicle, "drain_factor"):
@@ -295,6 +312,23 @@ async def _fly_async(
         return res
     finally:
         await vehicle.close()
+
+
+class _Infeasible(Exception):
+    """No plan once the vehicle's set-up is known (the climb from the ground costs too much)."""
+
+    def __init__(self, result: Any) -> None:
+        self.result = result
+        super().__init__(str(getattr(result, "reason", result)))
+
+
+def _replan(args: argparse.Namespace, graph: Any, profile: DroneProfile, name: str,
+            request: Request) -> Any:
+    from gcs.runner import planning_profile
+    from planners.registry import make_planner
+
+    return make_planner(name, graph, planning_profile(
+        profile, args.reserve_margin, payload_kg=request.payload_kg)).plan(request)
 
 
 def _on_sigint(runner: MissionRunner, loop: Any) -> Any:

@@ -3,14 +3,22 @@
 The roof policy comes from what the vehicle reports, not only from a flag: a vehicle standing on
 the ground at its home (z about 0 above home) while the source roof stands higher is in a world
 without buildings (ArduPilot SITL), so stops hover at roof height (``roof_landing="hover"``); a
-vehicle standing on the source roof (our simulators, a real drone on a real roof) lands.
+vehicle standing on the source roof (our simulators, a real drone on a real roof) lands. Such a
+vehicle first climbs from the ground to the source roof's fly height, which the energy model
+(a drone that starts on its roof) does not price: ``ground_start_request`` plans with what the
+climb leaves.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from links.vehicle import LandedState, Telemetry
+
+if TYPE_CHECKING:
+    from planners.energy import DroneProfile
+    from planners.plan import Request
 
 GROUND_TOLERANCE_M = 1.0  # |z| within this of the ground counts as standing on it
 AT_SOURCE_M = 15.0  # a vehicle farther than this from the source roof cannot start there
@@ -48,3 +56,27 @@ def source_offset(tel: Telemetry | None, source_xy: tuple[float, float]) -> floa
     if tel is None:
         return 0.0
     return float(((tel.x - source_xy[0]) ** 2 + (tel.y - source_xy[1]) ** 2) ** 0.5)
+
+
+# ArduCopter climbs in GUIDED take-off at WPNAV_SPEED_UP (2.5 m/s by default), after about a
+# second of spool-up and acceleration.
+CLIMB_MPS = 2.5
+CLIMB_EXTRA_S = 1.5
+
+
+def climb_soc(profile: DroneProfile, height_m: float, payload_kg: float = 0.0) -> float:
+    """SoC a climb of ``height_m`` from the ground costs (at the flight drain)."""
+    from planners.energy import drain_rate
+
+    return (max(height_m, 0.0) / CLIMB_MPS + CLIMB_EXTRA_S) * drain_rate(profile, payload_kg)
+
+
+def ground_start_request(
+    request: Request, profile: DroneProfile, source_z: float, clearance_m: float,
+) -> Request:
+    """``request`` for a vehicle that first climbs from the ground to the source roof's
+    fly height: the plan starts on the roof with what the climb leaves of ``request.soc``."""
+    import dataclasses
+
+    spent = climb_soc(profile, source_z + clearance_m, request.payload_kg)
+    return dataclasses.replace(request, soc=max(request.soc - spent, 0.0))

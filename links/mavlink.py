@@ -69,6 +69,9 @@ POS_ONLY = (
     | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
     | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 )
+# Messages that change what ``telemetry`` shows.
+SNAPSHOT_ON = frozenset({"GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE", "HOME_POSITION",
+                         "SYS_STATUS", "BATTERY_STATUS", "EKF_STATUS_REPORT", "GPS_RAW_INT"})
 MIN_WAIT_WALL_S = 2.5  # state confirmed by a 1 Hz heartbeat needs this long at least
 CONNECT_TIMEOUT_S = 90.0  # a SITL cold boot (EKF origin, GPS, position) at speedup 1..5
 EKF_REPORT_GRACE_S = 3.0  # wait this long for EKF_STATUS_REPORT once all else is ready
@@ -195,7 +198,7 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
         apply(self.state, m)
         if t == "HOME_POSITION" and self.ground_amsl is None:
             self.ground_amsl = self.state.home[2] if self.state.home is not None else None
-        if t in ("GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE", "HOME_POSITION"):
+        if t in SNAPSHOT_ON:
             self._snapshot()
         elif t == "STATUSTEXT":
             text = self.state.texts[-1]
@@ -350,6 +353,7 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
         """Switch to an ArduCopter mode by name (DO_SET_MODE, acknowledged)."""
         if self.state.mode == mode:
             return
+        self._speed_mps = None  # a new mode flies at its default speed
         await self.command(
             mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
             MODE_NUMBERS[mode], name=f"set_mode {mode}",
@@ -385,6 +389,7 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
     async def takeoff(self, height_m: float) -> None:
         """NAV_TAKEOFF in GUIDED to ``height_m`` above where the vehicle stands."""
         await self.set_mode("GUIDED")
+        self._speed_mps = None  # position control after the take-off starts at WPNAV_SPEED
         t = self.telemetry
         z0 = t.z if t is not None else 0.0
         st = self.state
@@ -425,13 +430,15 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
         """Fly to local ENU (x, y, z) with GUIDED position targets; returns within tolerance."""
         self._check_link("goto")
         await self.set_mode("GUIDED")
-        if speed_mps is not None and speed_mps != self._speed_mps:
-            await self.set_speed(speed_mps)
         t = self.telemetry
         dist = math.dist((t.x, t.y, t.z), (x, y, z)) if t is not None else 0.0
         speed = speed_mps or self._speed_mps or 2.0
         budget = 60.0 + 3.0 * dist / max(min(speed, 2.0), 0.5)
         self._send_target(x, y, z)
+        # After the first position target: ArduCopter's GUIDED resets its speed to WPNAV_SPEED
+        # when it enters position control (after a take-off or a mode change).
+        if speed_mps is not None and speed_mps != self._speed_mps:
+            await self.set_speed(speed_mps)
         last_sent = [time.monotonic()]
 
         def arrived() -> bool:
@@ -462,16 +469,27 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
                            effect=lambda: self.state.mode == "RTL")
 
     async def hold(self) -> None:
-        """LOITER: brake and hover in place."""
-        await self.set_mode("LOITER")
+        """BRAKE: stop and hold position. (LOITER takes its climb rate from the pilot's
+        throttle: with no RC input ArduCopter descends in it, and SITL lands.)"""
+        await self.set_mode("BRAKE")
 
     async def set_battery(self, soc: float) -> bool:
-        """MAV_CMD_BATTERY_RESET to ``soc``; True when the vehicle accepted it."""
+        """MAV_CMD_BATTERY_RESET to ``soc``; True when the vehicle accepted it. Returns once
+        telemetry shows the new estimate (or after a second), so that a fast-draining battery
+        is not read at its old value."""
+        pct = round(soc * 100)
+
+        def shows(m: Msg) -> bool:
+            return bool(m.get_type() in ("SYS_STATUS", "BATTERY_STATUS")
+                        and abs(m.battery_remaining - pct) <= 2)
+
         try:
-            await self.command(mavlink.MAV_CMD_BATTERY_RESET, 0xFF, round(soc * 100),
-                               name="battery_reset")
+            fut = self.tx.expect(shows)
+            await self.command(mavlink.MAV_CMD_BATTERY_RESET, 0xFF, pct, name="battery_reset")
         except CommandDenied:
+            self.tx.forget(fut)
             return False
+        await self.tx.wait(fut, 1.0)
         return True
 
     async def set_param(self, name: str, value: float, *, timeout_s: float = 1.0) -> float:

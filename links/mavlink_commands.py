@@ -102,6 +102,10 @@ class Commander:
                     else str(ack.result)
                 )
                 said = self.state.last_text(TEXT_WITH_ACK_S)
+                if said is None:  # the autopilot's reason may follow its ack
+                    await self.tx.wait(self.tx.expect(lambda m: m.get_type() == "STATUSTEXT"),
+                                       TEXT_WITH_ACK_S)
+                    said = self.state.last_text(TEXT_WITH_ACK_S)
                 text = f"{rname}: {said}" if said else rname
                 raise CommandDenied(url, label, f"refused: {text}", int(ack.result))
             return int(ack.result)

@@ -130,6 +130,10 @@ def charge_rate_at(profile: DroneProfile, soc: float, charge_per_s: float | None
 #   the paper's demo assumption, so that deliveries across a 2 km CBD need charging stops.
 #   stop_s / stop_soc: one landing and take-off as measured on our simulators (bench/fly.py):
 #   braking from cruise, descending the 2 m fly clearance, climbing it again, accelerating.
+# - sitl-quad: ArduCopter SITL's default quad (copter.parm, 3300 mAh), flown at 5 m/s: the
+#   drain SITL reports in climb, hover and cruise (bench/sitl.py --calibrate), a stop as the
+#   hover roof policy flies it (brake, 2 m down and up again); it has no charger, the figures
+#   are the waits a stop plans before its battery reset.
 PROFILES: dict[str, DroneProfile] = {
     p.name: p
     for p in (
@@ -155,7 +159,7 @@ PROFILES: dict[str, DroneProfile] = {
         ),
         DroneProfile(
             name="sitl-quad", speed_mps=5.0, mass_kg=1.5, width_m=0.6,
-            drain_per_s=0.001, stop_s=6.0, stop_soc=0.005, reserve=0.2,
+            drain_per_s=0.0024, stop_s=6.0, stop_soc=0.015, reserve=0.2,
             charge_per_s=0.01, cv_knee=0.8, cv_slow=0.5,
         ),
     )

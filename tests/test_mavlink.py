@@ -425,14 +425,14 @@ def test_change_speed_hold_and_return_home(sim_udp: tuple[MavSim, str]) -> None:
             task = asyncio.ensure_future(v.goto(-60.0, 0.0, 10.0))
             while s.speed_mps < 4.0:
                 await asyncio.sleep(0.005)
-            await v.hold()  # LOITER: brake and hover where it is
-            with pytest.raises(LinkError, match="LOITER"):
+            await v.hold()  # BRAKE: stop and hold where it is (LOITER needs a pilot)
+            with pytest.raises(LinkError, match="BRAKE"):
                 await task
             end = time.monotonic() + 5.0
             while s.speed_mps > 0.05:
-                assert time.monotonic() < end, "did not stop in LOITER"
+                assert time.monotonic() < end, "did not stop in BRAKE"
                 await asyncio.sleep(0.01)
-            assert -60.0 < s.x < 40.0 and sim.copter.mode == "LOITER"
+            assert -60.0 < s.x < 40.0 and sim.copter.mode == "BRAKE"
             await v.return_home()  # RTL: climb to RTL_ALT, fly home, land, disarm
             assert sim.copter.mode == "RTL"
             end = time.monotonic() + 10.0
