@@ -72,6 +72,9 @@ TERRAIN_FRAMES = frozenset({
     mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
 })
 GCS_FS_ACTIONS = {1: "RTL", 2: "RTL", 3: "RTL", 4: "LAND", 5: "LAND"}  # no SmartRTL here
+# Pilot modes take their climb rate from the RC throttle; SITL has no RC, its throttle is low,
+# and the copter sinks and lands in them (BRAKE holds position without a pilot).
+THROTTLE_MODES = frozenset({"ALT_HOLD", "LOITER", "POSHOLD"})
 
 
 class SimCopter(Copter):
@@ -229,9 +232,16 @@ class Autopilot:
     def supervise(self) -> None:
         """Boot stages, auto-disarm, the GCS failsafe and the periodic pre-arm report."""
         self.advance_boot()
+        self._no_pilot()
         self._auto_disarm()
         self._gcs_failsafe()
         self._prearm_report()
+
+    def _no_pilot(self) -> None:
+        c = self.copter
+        s = c.state
+        if s.mode in THROTTLE_MODES and s.armed and s.landed is LandedState.IN_AIR:
+            c.kin.start_landing()
 
     def _auto_disarm(self) -> None:
         c = self.copter

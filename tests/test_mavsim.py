@@ -586,3 +586,26 @@ def test_home_and_origin_before_and_after_they_exist() -> None:
     assert rec.request_home_early == mavlink.MAV_RESULT_ACCEPTED and not rec.home_sent_early
     assert rec.announced == ["GPS_GLOBAL_ORIGIN", "HOME_POSITION"]
     assert rec.get_home_late == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_loiter_without_rc_sinks_and_lands_brake_holds() -> None:
+    """As on SITL, where no RC means a low throttle: LOITER descends and lands (and the
+    auto-disarm follows); BRAKE holds its height."""
+    with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=SPEEDUP, ready_after_s=0.5) as sim:
+        ap = _autopilot(sim)
+        s = sim.copter.state
+        try:
+            wait_ready(ap, 10.0)
+            ap.set_mode(4)
+            assert ap.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+            assert ap.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 20.0) == 0
+            ap.wait(lambda: s.landed is LandedState.IN_AIR and s.z > 19.5, 10.0, "at 20 m")
+            ap.set_mode(17)  # BRAKE
+            t0 = s.time_s
+            ap.wait(lambda: s.time_s > t0 + 10.0, 5.0, "10 s in BRAKE")
+            assert s.z == pytest.approx(20.0, abs=0.5)
+            ap.set_mode(5)  # LOITER
+            ap.wait(lambda: s.landed is LandedState.ON_GROUND, 15.0, "sank and landed")
+            ap.wait(lambda: not ap.armed, 5.0, "the auto-disarm")
+        finally:
+            ap.close()
