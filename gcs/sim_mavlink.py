@@ -138,9 +138,9 @@ def run(args: argparse.Namespace) -> int:
     print(sim.url, flush=True)
     if not args.json:
         s = sim.copter.state
-        print(f"{profile.name} at ({s.x:.1f}, {s.y:.1f}, {s.z:.1f}) on {city.name}, "
-              f"{len(pads)} pads, speedup {args.speedup:g}; Ctrl-C to stop", file=sys.stderr,
-              flush=True)
+        print(f"{profile.name} at ({s.x:.1f}, {s.y:.1f}, {s.z:.1f}) on {city.name}, ground "
+              f"{home[2]:g} m AMSL, {len(pads)} pads, speedup {args.speedup:g}; Ctrl-C to stop",
+              file=sys.stderr, flush=True)
     try:
         sim.run_forever()
     except KeyboardInterrupt:
