@@ -78,7 +78,8 @@ EKF_REPORT_GRACE_S = 3.0  # wait this long for EKF_STATUS_REPORT once all else i
 ARM_TIMEOUT_S = 60.0  # retry a start-up arm refusal this long (wall seconds)
 # Arm refusals that go away by themselves while the autopilot starts up.
 STARTUP_REFUSAL = re.compile(
-    r"position estimate|waiting for|ekf|gps|ahrs|gyros|accels|not healthy|initiali|home",
+    r"position estimate|waiting for|ekf|gps|bad fix|ahrs|gyros|accels|inconsistent|"
+    r"not healthy|initiali|home",
     re.IGNORECASE,
 )
 # The GCS failsafe set at connect: land (FS_GCS_ENABLE 5) after this long without our heartbeat.
@@ -338,9 +339,9 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
                 why = f"; last autopilot message: {said!r}" if said else ""
                 raise LinkTimeout(self.url, command, f"vehicle not ready after {timeout_s:.0f} s:"
                                   f" waiting for {', '.join(missing)}{why}")
-            if now > next_ask:
+            if now > next_ask:  # ask again: a booting autopilot may have ignored us
                 next_ask = now + 2.0
-                self.cmd.request_frames()
+                self.cmd.configure_nowait()
             await asyncio.sleep(0.05)
         if self._snap is None:
             self._snapshot()

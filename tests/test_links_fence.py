@@ -131,7 +131,7 @@ def test_bands_and_zones_round_trip_over_the_fence_protocol() -> None:
         finally:
             await v.close()
 
-    with MavSim(f"udpout:127.0.0.1:{port}", profile=PROFILE, speedup=40.0,
+    with MavSim(f"udpout:127.0.0.1:{port}", profile=PROFILE, speedup=20.0,
                 ready_after_s=0.5) as sim:
         asyncio.run(go(sim))
     items = sim.missions[mavlink.MAV_MISSION_TYPE_FENCE]

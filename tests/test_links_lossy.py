@@ -94,7 +94,7 @@ def radio() -> Iterator[tuple[MavSim, Relay, MavlinkVehicle]]:
         gcs_port = int(s.getsockname()[1])
     relay = Relay(gcs_port)
     relay._thread.start()
-    sim = MavSim(f"udpout:127.0.0.1:{relay.port}", profile=PROFILE, speedup=40.0,
+    sim = MavSim(f"udpout:127.0.0.1:{relay.port}", profile=PROFILE, speedup=20.0,
                  ready_after_s=0.5)
     v = open_vehicle(f"mavlink:udpin:127.0.0.1:{gcs_port}", VehicleOptions(profile=PROFILE))
     assert isinstance(v, MavlinkVehicle)

@@ -37,7 +37,7 @@ def spawn(listen: str) -> tuple[subprocess.Popen[str], str]:
     """Start ``skyway sim mavlink``; returns the process and the URL it printed first."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "gcs", "sim", "mavlink", "--listen", listen, "--map", "testbed",
-         "--speedup", "40", "--ready-after", "0.5", "--fence", "--json"],
+         "--speedup", "20", "--ready-after", "0.5", "--fence", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )

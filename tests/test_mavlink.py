@@ -30,7 +30,7 @@ from planners.energy import PROFILES, drain_rate
 
 PROFILE = PROFILES["cbd-demo"]
 PAD = PadSpec(x=120.0, y=-40.0, z=25.0, radius_m=3.0, name="roof")
-SPEEDUP = 40.0
+SPEEDUP = 20.0
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
@@ -68,7 +68,8 @@ def test_delivery_pattern(transport: str) -> None:
 
     async def fly() -> None:
         sim = MavSim(
-            listen, profile=PROFILE, pads=(PAD,), speedup=SPEEDUP, ready_after_s=2.0, soc=0.6
+            listen, profile=PROFILE, pads=(PAD,), speedup=SPEEDUP, ready_after_s=2.0, soc=0.6,
+            battery="charges",  # this pad charges (the default is SITL's, which only drains)
         )
         with sim:
             v = backend(url)
