@@ -128,18 +128,25 @@ async def deliveries(factory: SitlFactory, n: int, seed: int, speedup: float) ->
             await v.set_battery(1.0)
             await asyncio.sleep(1.0)
             roof = choose_roof_landing(None, v.telemetry, float(graph.nodes[src]["z"]))
-            req = Request(source=src, destination=plan.destination, soc=plan.request_soc
-                          if hasattr(plan, "request_soc") else 1.0)
             req = ground_start_request(Request(source=src, destination=plan.destination),
                                        profile, float(graph.nodes[src]["z"]), 2.0)
             runner = MissionRunner(v, graph, profile, plan, req, planner=default_planner(),
                                    options=RunnerOptions(roof_landing=roof.policy))
             events: list[Any] = []
             runner.subscribe(events.append)
+            marks: dict[str, float] = {}  # vehicle clock at the first leg's start
+
+            def mark(e: Any, v: Any = v, marks: dict[str, float] = marks) -> None:
+                if e.kind == "leg_started":
+                    marks.setdefault("lift", v.telemetry.time_s)
+
+            runner.subscribe(mark)
             worst: dict[str, float] = {u: math.inf for u in plan.path}
 
-            async def watch(v: Any = v, plan: Plan = plan,
-                            worst: dict[str, float] = worst) -> None:
+            arrived: list[tuple[float, float]] = []  # (vehicle s, SoC) over the destination
+
+            async def watch(v: Any = v, plan: Plan = plan, worst: dict[str, float] = worst,
+                            arrived: list[tuple[float, float]] = arrived) -> None:
                 while True:
                     t = v.telemetry
                     for u in plan.path:
@@ -147,7 +154,9 @@ async def deliveries(factory: SitlFactory, n: int, seed: int, speedup: float) ->
                         zs = (float(a["z"]), float(a["z"]) + 2.0)
                         d = min(math.dist((t.x, t.y, t.z), (a["x"], a["y"], z)) for z in zs)
                         worst[u] = min(worst[u], d)
-                    await asyncio.sleep(0.1)
+                    if not arrived and worst[plan.destination] <= 1.5:
+                        arrived.append((t.time_s, t.soc))
+                    await asyncio.sleep(0.05)
 
             task = asyncio.ensure_future(watch())
             res = await runner.run()
@@ -155,21 +164,31 @@ async def deliveries(factory: SitlFactory, n: int, seed: int, speedup: float) ->
         finally:
             await v.close()
         t0 = next((e.t for e in events if e.kind == "leg_started"), 0.0)
-        print(f"delivery {k + 1}: {' > '.join(plan.path)}: {res.outcome}, connect-to-ready "
-              f"{ready:.1f} s wall{' (cold boot)' if k == 0 else ''}, roof policy "
-              f"{roof.policy}, worst node error {max(worst.values()):.2f} m "
+        lift = next((e for e in events if e.kind == "leg_started"), None)
+        print(f"delivery {k + 1}: {' > '.join(plan.path)}: {res.outcome}"
+              + ("" if res.delivered else f" ({res.reason})")
+              + f"; connect-to-ready {ready:.1f} s wall{' (cold boot)' if k == 0 else ''}; "
+              f"worst node error {max(worst.values()):.2f} m "
               f"({max(worst, key=worst.__getitem__)})")
+        print("  node errors (m): " + ", ".join(f"{u} {d:.2f}" for u, d in worst.items()))
         stops = {e.node: e for e in events if isinstance(e, StopReached)}
+        if lift is not None:  # plan time 0: at the source roof's fly height, the climb done
+            rows.append(f"  {k + 1:>3} {'(roof)':>7} {0.0:8.1f} {0.0:8.1f} {req.soc:7.3f} "
+                        f"{lift.soc:7.3f} {lift.soc - req.soc:+7.3f}      -")
         for st, flown in zip(plan.stops, res.stops, strict=False):
             e = stops.get(st.node)
             rows.append(f"  {k + 1:>3} {st.node:>7} {st.arrive_s:8.1f} {flown.arrive_s - t0:8.1f}"
                         f" {st.soc_arrive:7.3f} {flown.soc_arrive:7.3f} "
                         f"{flown.soc_arrive - st.soc_arrive:+7.3f} "
                         f"{e.offset_m if e else math.nan:6.2f}")
-        final = plan.arrive_s if hasattr(plan, "arrive_s") else math.nan
-        print(f"  planned arrival {final:.1f} s, flown {res.flown_s:.1f} s; final SoC "
-              f"{res.soc:.3f} (plan {plan.soc_arrive if hasattr(plan, 'soc_arrive') else 0:.3f})")
-    print("  del    stop  plan t   flown t  plan SoC flown SoC  diff  offset m")
+        if arrived and plan.soc_arrive is not None and "lift" in marks:
+            ta, sa = arrived[0]
+            rows.append(f"  {k + 1:>3} {plan.destination:>7} {plan.arrive_s:8.1f} "
+                        f"{ta - marks['lift']:8.1f} {plan.soc_arrive:7.3f} {sa:7.3f} "
+                        f"{sa - plan.soc_arrive:+7.3f}      -")
+    print("planned against flown, per stop (time from the lift-off at the source roof's fly "
+          "height; the destination row at the arrival over it, before the landing):")
+    print("  del    stop  plan t  flown t plan SoC flown SoC  diff  offset m")
     print("\n".join(rows))
 
 

@@ -58,10 +58,10 @@ def source_offset(tel: Telemetry | None, source_xy: tuple[float, float]) -> floa
     return float(((tel.x - source_xy[0]) ** 2 + (tel.y - source_xy[1]) ** 2) ** 0.5)
 
 
-# ArduCopter climbs in GUIDED take-off at WPNAV_SPEED_UP (2.5 m/s by default), after about a
-# second of spool-up and acceleration.
+# ArduCopter climbs in GUIDED take-off at WPNAV_SPEED_UP (2.5 m/s by default), plus a
+# few seconds of spool-up, acceleration and slowing at the top (3.5 s: bench/sitl.py).
 CLIMB_MPS = 2.5
-CLIMB_EXTRA_S = 1.5
+CLIMB_EXTRA_S = 3.5
 
 
 def climb_soc(profile: DroneProfile, height_m: float, payload_kg: float = 0.0) -> float:
