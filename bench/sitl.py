@@ -4,7 +4,7 @@ error at each node, connect-to-ready time; and the drain that calibrates ``sitl-
     python bench/sitl.py [--deliveries N] [--seed S] [--speedup K] [--calibrate]
 
 SITL comes from $SKYWAY_SITL_DIR or ../shared/sitl beside the repository. ``--calibrate``
-measures SITL's battery drain (its default quad, BATT_CAPACITY shrunk 20-fold so that the
+measures SITL's battery drain (its default quad, BATT_CAPACITY shrunk 5-fold so that the
 1 % steps of battery_remaining resolve it; scaled back to the stock 3300 mAh) while climbing,
 hovering and cruising at the profile's speed. Deliveries run on a seeded synthetic city around
 a home that is not in the repository, chained (each starts where the last one landed), with
@@ -88,7 +88,8 @@ async def calibrate(factory: SitlFactory, speed: float) -> None:
         await v.close()
 
 
-def _pairs(graph: Any, profile: Any, n: int, seed: int) -> list[tuple[str, Plan]]:
+def _pairs(graph: Any, profile: Any, n: int, seed: int,
+           soc: float) -> list[tuple[str, Plan]]:
     """``n`` chained deliveries: each from the last one's destination, at least one stop."""
     rng = random.Random(seed)
     pl = make_planner(default_planner(), graph, planning_profile(profile, 0.1))
@@ -102,7 +103,7 @@ def _pairs(graph: Any, profile: Any, n: int, seed: int) -> list[tuple[str, Plan]
         dst = rng.choice(low)
         if dst == src:
             continue
-        req = ground_start_request(Request(source=src, destination=dst), profile,
+        req = ground_start_request(Request(source=src, destination=dst, soc=soc), profile,
                                    float(graph.nodes[src]["z"]), 2.0)
         r = pl.plan(req)
         if isinstance(r, Plan) and 1 <= len(r.stops) <= 2:
@@ -111,12 +112,18 @@ def _pairs(graph: Any, profile: Any, n: int, seed: int) -> list[tuple[str, Plan]
     return out
 
 
-async def deliveries(factory: SitlFactory, n: int, seed: int, speedup: float) -> None:
-    profile = small_battery_profile()
+async def deliveries(factory: SitlFactory, n: int, seed: int, speedup: float,
+                     stock: bool) -> None:
+    from planners.energy import PROFILES
+
+    # stock: SITL's own 3300 mAh battery and sitl-quad, starting low so that stops are needed
+    profile = PROFILES["sitl-quad"] if stock else small_battery_profile()
+    soc = 0.38 if stock else 1.0
+    params = {} if stock else {"BATT_CAPACITY": CAPACITY_MAH}
     graph = city_network(profile)
-    chain = _pairs(graph, profile, n, seed)
+    chain = _pairs(graph, profile, n, seed, soc)
     sitl = factory(speedup=speedup, home=node_home(graph, chain[0][0]),
-                   params={"BATT_CAPACITY": CAPACITY_MAH})
+                   params=params)
     rows: list[str] = []
     for k, (src, plan) in enumerate(chain):
         opts = vehicle_options(graph, profile, src)
@@ -125,10 +132,9 @@ async def deliveries(factory: SitlFactory, n: int, seed: int, speedup: float) ->
         await v.connect()
         ready = time.monotonic() - w0
         try:
-            await v.set_battery(1.0)
-            await asyncio.sleep(1.0)
+            await v.set_battery(soc)
             roof = choose_roof_landing(None, v.telemetry, float(graph.nodes[src]["z"]))
-            req = ground_start_request(Request(source=src, destination=plan.destination),
+            req = ground_start_request(Request(source=src, destination=plan.destination, soc=soc),
                                        profile, float(graph.nodes[src]["z"]), 2.0)
             runner = MissionRunner(v, graph, profile, plan, req, planner=default_planner(),
                                    options=RunnerOptions(roof_landing=roof.policy))
@@ -198,6 +204,9 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--speedup", type=float, default=5.0)
     ap.add_argument("--calibrate", action="store_true")
+    ap.add_argument("--stock", action="store_true",
+                    help="SITL's stock battery and sitl-quad, from 38 %% SoC (else the 5x "
+                         "shrunk battery of the tests, from 100 %%)")
     args = ap.parse_args()
     root = sitl_dir()
     if root is None:
@@ -209,7 +218,8 @@ def main() -> int:
         if args.calibrate:
             asyncio.run(calibrate(factory, small_battery_profile().speed_mps))
         else:
-            asyncio.run(deliveries(factory, args.deliveries, args.seed, args.speedup))
+            asyncio.run(deliveries(factory, args.deliveries, args.seed, args.speedup,
+                                   args.stock))
     finally:
         factory.stop_all()
     return 0

@@ -41,7 +41,7 @@ from links.mavlink_commands import (
 )
 from links.mavlink_link import MavTransport, SocketLink
 from links.mavlink_missions import MissionFenceMixin, MissionTransfer
-from links.mavlink_state import MavState, apply
+from links.mavlink_state import GroundFrame, MavState, apply
 from links.mavproto import MODE_NUMBERS, MissionItem, Msg, signing_key_from
 from links.vehicle import (
     CommandDenied,
@@ -98,9 +98,11 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
                                require_signing=opts.require_signing)
         self.tx.handler = self._handle
         self.tx.tick = self._tick
-        self.frame = LocalFrame(Origin(opts.origin.lat, opts.origin.lon, 0.0))
         self.state = MavState(lat=opts.origin.lat, lon=opts.origin.lon)
-        self.ground_amsl: float | None = opts.ground_amsl  # learned from home when None
+        self.frames = GroundFrame(
+            LocalFrame(Origin(opts.origin.lat, opts.origin.lon, 0.0)), self.state,
+            opts.ground_amsl,
+        )
         self.target_system = 0
         self.target_component = 0
         self.autopilot: int | None = None
@@ -109,13 +111,19 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
         self.cmd = Commander(self.tx, self.state, self._target, self._check_link,
                              lambda: self.link_ok)
         self.missions = MissionTransfer(self.tx, self._target, self._check_link,
-                                        self._to_global, self._to_local, self._home_amsl)
+                                        self.frames.to_global, self.frames.to_local,
+                                        self.frames.home_amsl)
         self._last_hb = 0.0
         self._was_ok = False
         self._snap: Telemetry | None = None
         self._listeners: list[tuple[Callable[[StatusText], None], asyncio.AbstractEventLoop]] = []
         self._sim_params: dict[str, float] = {}
         self._speed_mps: float | None = None
+
+    @property
+    def ground_amsl(self) -> float | None:
+        """The ground under the map, metres AMSL (home's altitude unless given)."""
+        return self.frames.ground_amsl
 
     # --- parts ------------------------------------------------------------------------------
     @property
@@ -140,31 +148,6 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
 
     def _send(self, msg: Msg) -> None:
         self.tx.send(msg)
-
-    # --- frames -----------------------------------------------------------------------------
-    def _home_amsl(self) -> tuple[float, float, float]:
-        if self.state.home is not None:
-            return self.state.home
-        o = self.opts.origin
-        return o.lat, o.lon, self.ground_amsl if self.ground_amsl is not None else 0.0
-
-    def _ground(self) -> float | None:
-        if self.ground_amsl is not None:
-            return self.ground_amsl
-        return self.state.home[2] if self.state.home is not None else None
-
-    def _to_global(self, x: float, y: float, z: float) -> tuple[float, float, float]:
-        """(lat, lon, metres above home) of local (x, y, z above the ground)."""
-        lat, lon, _ = self.frame.to_geodetic(x, y, 0.0)
-        ground, home = self._ground(), self.state.home
-        rel = z if ground is None or home is None else z + ground - home[2]
-        return lat, lon, rel
-
-    def _to_local(self, lat: float, lon: float, rel: float) -> tuple[float, float, float]:
-        """Local (x, y, z above the ground) of (lat, lon, metres above home)."""
-        x, y, _ = self.frame.to_local(lat, lon, 0.0)
-        ground, home = self._ground(), self.state.home
-        return x, y, rel if ground is None or home is None else rel + home[2] - ground
 
     # --- the reader thread ------------------------------------------------------------------
     def _tick(self, link: SocketLink) -> None:
@@ -197,8 +180,8 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
         if self.target_system and src != self.target_system:
             return False
         apply(self.state, m)
-        if t == "HOME_POSITION" and self.ground_amsl is None:
-            self.ground_amsl = self.state.home[2] if self.state.home is not None else None
+        if t == "HOME_POSITION":
+            self.frames.learn_ground()
         if t in SNAPSHOT_ON:
             self._snapshot()
         elif t == "STATUSTEXT":
@@ -210,9 +193,7 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
 
     def _snapshot(self) -> None:
         st = self.state
-        x, y, _ = self.frame.to_local(st.lat, st.lon, 0.0)
-        ground = self._ground()
-        z = st.rel_alt if ground is None else st.alt - ground
+        x, y, z = self.frames.vehicle_local()
         self._snap = Telemetry(
             time_s=st.time_s, x=x, y=y, z=z, lat=st.lat, lon=st.lon, alt=st.alt,
             heading_deg=st.heading, speed_mps=st.speed, soc=st.soc, voltage=st.voltage,
@@ -417,7 +398,7 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
         self._speed_mps = speed_mps
 
     def _send_target(self, x: float, y: float, z: float) -> None:
-        lat, lon, rel = self._to_global(x, y, z)
+        lat, lon, rel = self.frames.to_global(x, y, z)
         self._send(self.tx.mav.set_position_target_global_int_encode(
             int(self.state.time_s * 1000) & 0xFFFFFFFF, self.target_system,
             self.target_component, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POS_ONLY,

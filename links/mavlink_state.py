@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from links.kinematics import LocalFrame
 from links.mavproto import COPTER_MODES, LANDED, Msg
 from links.vehicle import LandedState, StatusText
 
@@ -158,3 +159,49 @@ def apply(st: MavState, m: Msg) -> str:
         st.texts.append(StatusText(time_s=st.time_s, severity=int(m.severity), text=text))
         st.last_text_at = time.monotonic()
     return t
+
+
+class GroundFrame:
+    """The map's local frame (east-north-up metres, z above the ground) against the vehicle's
+    global frame (lat, lon, metres above its current home; ArduPilot resets home at arming)."""
+
+    def __init__(self, frame: LocalFrame, state: MavState, ground_amsl: float | None) -> None:
+        self.frame = frame
+        self.state = state
+        self.ground_amsl = ground_amsl  # None: learned from the first HOME_POSITION
+
+    def learn_ground(self) -> None:
+        """Take the ground from home, once, unless the user gave it."""
+        if self.ground_amsl is None and self.state.home is not None:
+            self.ground_amsl = self.state.home[2]
+
+    def home_amsl(self) -> tuple[float, float, float]:
+        """Home (lat, lon, AMSL); before the vehicle says, the map's origin on the ground."""
+        if self.state.home is not None:
+            return self.state.home
+        o = self.frame.origin
+        return o.lat, o.lon, self.ground_amsl if self.ground_amsl is not None else 0.0
+
+    def _offset(self) -> float:
+        """Metres from the ground up to home (0 until both are known)."""
+        home = self.state.home
+        if self.ground_amsl is None or home is None:
+            return 0.0
+        return home[2] - self.ground_amsl
+
+    def to_global(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        """(lat, lon, metres above home) of local (x, y, z above the ground)."""
+        lat, lon, _ = self.frame.to_geodetic(x, y, 0.0)
+        return lat, lon, z - self._offset()
+
+    def to_local(self, lat: float, lon: float, rel: float) -> tuple[float, float, float]:
+        """Local (x, y, z above the ground) of (lat, lon, metres above home)."""
+        x, y, _ = self.frame.to_local(lat, lon, 0.0)
+        return x, y, rel + self._offset()
+
+    def vehicle_local(self) -> tuple[float, float, float]:
+        """Where the vehicle is, locally: z from its AMSL altitude once the ground is known."""
+        st = self.state
+        x, y, _ = self.frame.to_local(st.lat, st.lon, 0.0)
+        z = st.rel_alt if self.ground_amsl is None else st.alt - self.ground_amsl
+        return x, y, z

@@ -17,7 +17,7 @@ CITY_ORIGIN = (149.0312, -35.2809)  # lon, lat
 GROUND_AMSL = 611.0
 CITY_SEED = 11
 CITY_BUILDINGS = 30
-# SITL's 3300 mAh battery shrunk tenfold (BATT_CAPACITY), so that a few hundred metres need
+# SITL's 3300 mAh battery shrunk fivefold (BATT_CAPACITY), so that a few hundred metres need
 # charging stops; the profile's drain grows by the same factor.
 CAPACITY_MAH = 660.0
 
