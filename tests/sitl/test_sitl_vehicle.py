@@ -123,6 +123,35 @@ def test_a_refused_arm_says_why(sitl: Sitl, world: tuple[Any, Any]) -> None:
     asyncio.run(go())
 
 
+def test_fly_prints_the_autopilots_refusal(sitl: Sitl, world: tuple[Any, Any],
+                                          tmp_path: Path) -> None:
+    """``skyway fly`` shows the autopilot's own words when it refuses to arm, and exits 4."""
+    _, profile = world
+    city = city_geojson(tmp_path / "city.geojson")
+    prof = tmp_path / "drone.json"
+    prof.write_text(json.dumps(profile.to_json()))
+    watch = mavutil.mavlink_connection(sitl.watch_url, source_system=254)
+    try:
+        watch.wait_heartbeat(timeout=10)
+        watch.mav.param_set_send(watch.target_system, 1, b"BATT_ARM_VOLT", 30.0,
+                                 M.MAV_PARAM_TYPE_REAL32)
+        assert watch.recv_match(type="PARAM_VALUE", blocking=True, timeout=5) is not None
+        out = subprocess.run(
+            [sys.executable, "-m", "gcs.cli", "fly", "--map", str(city), "--drone", str(prof),
+             "--vehicle", f"mavlink:{sitl.url}", "--from", SOURCE, "--to", DESTINATION],
+            capture_output=True, text=True, timeout=80, check=False,
+        )
+    finally:
+        watch.mav.param_set_send(watch.target_system, 1, b"BATT_ARM_VOLT", 0.0,
+                                 M.MAV_PARAM_TYPE_REAL32)
+        watch.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+        watch.close()
+    assert out.returncode == 4, out.stderr
+    said = [ln for ln in out.stderr.splitlines() if ln.startswith("autopilot: ")]
+    assert any("batt" in ln.lower() for ln in said), out.stderr
+    assert "arm: refused" in out.stderr and "roof policy hover" in out.stderr
+
+
 def test_take_off_two_gotos_and_land_within_2_m(sitl: Sitl, world: tuple[Any, Any]) -> None:
     graph, profile = world
     src = graph.nodes[SOURCE]
