@@ -315,6 +315,7 @@ class MavSim:
 
     def _streams(self) -> None:
         """Send what is due; rates count vehicle seconds as on SITL (``wall_rates``: wall)."""
+        self._flush_texts()  # what just happened first, then the state it led to
         now = time.monotonic() if self.wall_rates else self.copter.state.time_s
         for mid, hz in self.rates.items():
             if hz <= 0:

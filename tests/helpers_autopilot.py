@@ -20,8 +20,8 @@ STABILIZE = 0
 PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 POSITION_FLAGS = mavlink.EKF_POS_HORIZ_ABS | mavlink.EKF_POS_VERT_ABS
 STREAMS = (
-    mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+    mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink.MAVLINK_MSG_ID_HOME_POSITION,
     mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
 )
@@ -38,6 +38,7 @@ class Autopilot:
     texts: list[tuple[float, str]] = field(default_factory=list)  # (vehicle s, text)
     acks: list[tuple[int, int]] = field(default_factory=list)  # (command, result)
     boot_s: float = 0.0  # the latest vehicle time seen
+    position_before_gps: bool = False  # a non-zero GLOBAL_POSITION_INT before "GPS 1: detected"
     heartbeats: bool = True
     _hb_sent: float = 0.0
 
@@ -76,6 +77,9 @@ class Autopilot:
         self.first.setdefault(t, m)
         if hasattr(m, "time_boot_ms"):
             self.boot_s = max(self.boot_s, m.time_boot_ms / 1000.0)
+        if t == "GLOBAL_POSITION_INT" and (m.lat or m.lon or m.alt) and not any(
+                "GPS 1: detected" in text for _, text in self.texts):
+            self.position_before_gps = True
         if t == "STATUSTEXT":
             self.texts.append((self.boot_s, m.text))
         elif t == "COMMAND_ACK":
@@ -139,7 +143,8 @@ class BootRecord:
     early_arm_texts: list[str]  # its "Arm: ..." STATUSTEXTs
     origin_arm: int  # and of one in GUIDED once the EKF origin is set (no position yet)
     origin_arm_texts: list[str]
-    zero_position_before_origin: bool  # a GLOBAL_POSITION_INT of zeros came first
+    zero_position_first: bool  # the first GLOBAL_POSITION_INT was zeros (if asked early enough)
+    position_before_gps: bool  # a non-zero one came before the GPS was detected
     origin_alt_m: float
     home_alt_m: float
 
@@ -147,7 +152,7 @@ class BootRecord:
 def boot_sequence(ap: Autopilot, timeout_s: float = 60.0) -> BootRecord:
     """Listen without asking, ask for rates, try an early arm in GUIDED, go back to STABILIZE
     and record the order of the pre-arm bit, the EKF origin and the position estimate."""
-    ap.pump(0.5)
+    ap.pump(0.25)
     before = sorted(t for t in ap.last if t not in ("HEARTBEAT", "STATUSTEXT", "PARAM_VALUE",
                                                     "TIMESYNC", "COMMAND_ACK"))
     ap.request_streams()
@@ -181,7 +186,7 @@ def boot_sequence(ap: Autopilot, timeout_s: float = 60.0) -> BootRecord:
     ap.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
     ap.wait(lambda: "HOME_POSITION" in ap.last, 5.0, "HOME_POSITION")
     return BootRecord(before, milestones, flags, early, early_texts, at_origin, origin_texts,
-                      zero_first,
+                      zero_first, ap.position_before_gps,
                       ap.last["GPS_GLOBAL_ORIGIN"].altitude / 1000.0,
                       ap.last["HOME_POSITION"].altitude / 1000.0)
 

@@ -400,7 +400,7 @@ def test_boot_sequence_is_sitls() -> None:
     attitude/velocity -> position; GLOBAL_POSITION_INT zeros before the GPS fix; home 584 m."""
     from links.mavsim_autopilot import SITL_BOOT_S
 
-    with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=8.0,
+    with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=5.0,  # GPS fix 1.9 s wall in
                 ready_after_s=SITL_BOOT_S) as sim:
         ap = _autopilot(sim)
         try:
@@ -413,7 +413,7 @@ def test_boot_sequence_is_sitls() -> None:
     assert "Arm: Need Position Estimate" in rec.origin_arm_texts
     assert rec.milestones == ["origin", "prearm", "position"]
     assert rec.ekf_flags[-2:] == [0xA7, 0x33F]
-    assert rec.zero_position_before_origin
+    assert rec.zero_position_first and not rec.position_before_gps
     assert rec.origin_alt_m == pytest.approx(584.0) and rec.home_alt_m == pytest.approx(584.0)
     texts = [t for _, t in ap.texts]
     order = ["EKF3 IMU0 initialised", "EKF3 IMU0 origin set", "EKF3 IMU0 is using GPS"]

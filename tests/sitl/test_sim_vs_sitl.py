@@ -67,7 +67,7 @@ def test_boot_sequence_matches_sitl(sitl_url: str) -> None:
     assert "Arm: Need Position Estimate" in sim.origin_arm_texts
     assert sim.milestones == sitl.milestones
     assert sim.ekf_flags[-2:] == sitl.ekf_flags[-2:]
-    assert sitl.zero_position_before_origin and sim.zero_position_before_origin
+    assert not sitl.position_before_gps and not sim.position_before_gps
     assert sim.home_alt_m == pytest.approx(sitl.home_alt_m, abs=0.5)
     assert sim.origin_alt_m == pytest.approx(sitl.origin_alt_m, abs=0.5)
 
