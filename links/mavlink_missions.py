@@ -8,6 +8,7 @@ simulator enforces and ArduPilot ignores.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 
@@ -166,6 +167,12 @@ class MissionTransfer:
             floor, ceiling = bands[i] if bands is not None else (0.0, math.inf)
             all_zones.append(FenceZone(tuple(pts), floor=floor, ceiling=ceiling))
         all_zones.extend(zones)
+        # bands travel above home; local z is above the ground (they differ when the user gave
+        # the ground, or home moved)
+        shift = self.to_global(0.0, 0.0, 0.0)[2]
+        if shift:
+            all_zones = [dataclasses.replace(z, floor=z.floor + shift, ceiling=z.ceiling + shift)
+                         for z in all_zones]
         msgs = []
         for seq, (cmd, p1, x, y, p3, p4) in enumerate(fence_items(all_zones)):
             lat, lon, _ = self.to_global(x, y, 0.0)
@@ -177,11 +184,16 @@ class MissionTransfer:
         """Every zone of the vehicle's fence, with its altitude band, in the local frame."""
         items = await self._download(FENCE, "download_fence")
         try:
-            return fence_zones_from_items(
+            zones = fence_zones_from_items(
                 items, lambda m: self.to_local(m.x / 1e7, m.y / 1e7, 0.0)[:2]
             )
         except ValueError as exc:
             raise LinkError(self.tx.url, "download_fence", str(exc)) from exc
+        shift = self.to_global(0.0, 0.0, 0.0)[2]
+        if not shift:
+            return zones
+        return [dataclasses.replace(z, floor=z.floor - shift, ceiling=z.ceiling - shift)
+                for z in zones]
 
 
 class MissionFenceMixin:
