@@ -37,7 +37,7 @@ def spawn(listen: str) -> tuple[subprocess.Popen[str], str]:
     """Start ``skyway sim mavlink``; returns the process and the URL it printed first."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "gcs", "sim", "mavlink", "--listen", listen, "--map", "testbed",
-         "--speedup", "40", "--ready-after", "0.5", "--fence", "--json"],
+         "--speedup", "20", "--ready-after", "0.5", "--fence", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
@@ -103,8 +103,9 @@ async def sigkill_and_restart(transport: str) -> None:
         proc, url2 = await asyncio.to_thread(spawn, listen)  # a new process, same endpoint
         assert url2 == url
         await until(lambda: v.link_ok, START_TIMEOUT_S, f"{transport}: reconnect")
-        # the backend asked the new vehicle for its streams and origin again by itself
-        await until(lambda: v._state["origin_ok"], 10.0, f"{transport}: origin confirmed")
+        # the backend asked the new vehicle for its streams, home and origin again by itself
+        await until(lambda: v.state.home is not None and v.state.ekf_origin is not None, 10.0,
+                    f"{transport}: home and EKF origin learned again")
         await v.wait_ready(START_TIMEOUT_S)
         await until(lambda: (t := v.telemetry) is not None and not t.armed, 10.0,
                     f"{transport}: the restarted vehicle's telemetry")

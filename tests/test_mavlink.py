@@ -30,7 +30,7 @@ from planners.energy import PROFILES, drain_rate
 
 PROFILE = PROFILES["cbd-demo"]
 PAD = PadSpec(x=120.0, y=-40.0, z=25.0, radius_m=3.0, name="roof")
-SPEEDUP = 40.0
+SPEEDUP = 20.0
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
@@ -68,7 +68,8 @@ def test_delivery_pattern(transport: str) -> None:
 
     async def fly() -> None:
         sim = MavSim(
-            listen, profile=PROFILE, pads=(PAD,), speedup=SPEEDUP, ready_after_s=2.0, soc=0.6
+            listen, profile=PROFILE, pads=(PAD,), speedup=SPEEDUP, ready_after_s=2.0, soc=0.6,
+            battery="charges",  # this pad charges (the default is SITL's, which only drains)
         )
         with sim:
             v = backend(url)
@@ -165,13 +166,13 @@ def test_mission_and_fence_round_trip(sim_udp: tuple[MavSim, str]) -> None:
             assert sim.copter.in_fence(230.0, 220.0) and not sim.copter.in_fence(0.0, 0.0)
             await v.upload_fence([])
             assert await v.download_fence() == [] and sim.copter.fence == []
-            # SET_GPS_GLOBAL_ORIGIN was confirmed, so targets go as LOCAL_NED; without that
-            # confirmation (an EKF origin already set elsewhere) they go as GLOBAL_INT.
-            assert v._state["origin_ok"]
+            # Home and the EKF origin come from the vehicle (asked for, never assumed); the
+            # targets go above home (GLOBAL_RELATIVE_ALT_INT), so the map's z is the sim's.
+            assert v.state.home is not None and v.state.ekf_origin is not None
+            assert v.ground_amsl == pytest.approx(v.state.home[2])
             await v.arm()
             await v.takeoff(12.0)
             await v.goto(-20.0, 15.0, 14.0)
-            v._state["origin_ok"] = False
             await v.goto(25.0, -10.0, 18.0)
             s = sim.copter.state
             assert math.dist((s.x, s.y, s.z), (25.0, -10.0, 18.0)) < 1.5
@@ -395,7 +396,7 @@ def test_backend_reader_survives_fuzz() -> None:
     assert v.feed(good) == 0
     v.feed(bytes(300))
     assert v.feed(good + pos) == 2
-    assert v.target_system == 1 and v._state["mode"] == "GUIDED" and v._state["armed"]
+    assert v.target_system == 1 and v.state.mode == "GUIDED" and v.state.armed
     t = v._snap
     assert t is not None and t.alt == pytest.approx(5.0)
 
@@ -425,14 +426,14 @@ def test_change_speed_hold_and_return_home(sim_udp: tuple[MavSim, str]) -> None:
             task = asyncio.ensure_future(v.goto(-60.0, 0.0, 10.0))
             while s.speed_mps < 4.0:
                 await asyncio.sleep(0.005)
-            await v.hold()  # LOITER: brake and hover where it is
-            with pytest.raises(LinkError, match="LOITER"):
+            await v.hold()  # BRAKE: stop and hold where it is (LOITER needs a pilot)
+            with pytest.raises(LinkError, match="BRAKE"):
                 await task
             end = time.monotonic() + 5.0
             while s.speed_mps > 0.05:
-                assert time.monotonic() < end, "did not stop in LOITER"
+                assert time.monotonic() < end, "did not stop in BRAKE"
                 await asyncio.sleep(0.01)
-            assert -60.0 < s.x < 40.0 and sim.copter.mode == "LOITER"
+            assert -60.0 < s.x < 40.0 and sim.copter.mode == "BRAKE"
             await v.return_home()  # RTL: climb to RTL_ALT, fly home, land, disarm
             assert sim.copter.mode == "RTL"
             end = time.monotonic() + 10.0
