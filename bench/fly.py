@@ -1,16 +1,27 @@
-"""Planned against flown SoC for Sydney deliveries on the ``sim`` vehicle, per leg and per stop.
+"""The same flight at any speedup, and planned against flown SoC per leg and stop, on ``sim``.
 
-Each delivery is planned as ``skyway fly`` plans it (the default planner, the reserve raised by
-the runner's margin) and flown by the mission runner on the in-process simulator. A sampler
-reads the vehicle's telemetry at every physics tick to split each stop into its phases: the
-landing (descent from the fly clearance) and the take-off (climb back to it).
+Speedups (the default): the seeded Sydney deliveries of bench/margin.py (``select_deliveries``,
+seed 7, ``--per-bucket`` of each stop count 0, 1, 2, 3+) flown by the mission runner on the
+in-process vehicle at 20x, 200x and max (``--speedups``) on gcs.simtime's virtual-time loop,
+the vehicle and the runner on one clock. Per delivery and speed: delivered, stops flown,
+replans, SoC at each stop and at the end, the number of events and a digest of their records
+(without wall-clock fields), and the wall seconds; then whether every speed gave the identical
+flight. ``--headwind K`` flies them against a headwind (replans).
 
-Flights run on bench/margin.py's virtual-time event loop (deterministic, and as fast as the CPU
-allows; the sim ticks as at ``--speedup`` on an idle machine); ``--wall-clock`` flies on the
-ordinary loop instead. bench/margin.py sweeps the reserve margin over a seeded set of deliveries.
+Phases (``--phases``): each delivery is planned as ``skyway fly`` plans it (the default
+planner, the reserve raised by the runner's margin) and flown by the mission runner on the
+in-process simulator. A sampler reads the vehicle's telemetry at every physics tick to split
+each stop into its phases: the landing (descent from the fly clearance) and the take-off
+(climb back to it).
 
-Run: ``.venv/bin/python bench/fly.py [--speedup K] [--margin X] [--pass-tolerance M]
-[--wall-clock]`` (a few seconds). Prints one table row per leg and stop, then the worst gaps.
+Flights run on gcs.simtime's virtual-time event loop (deterministic, and as fast as the CPU
+allows); ``--wall-clock`` flies on the ordinary loop at ``--speedup`` instead. bench/margin.py
+sweeps the reserve margin over a seeded set of deliveries.
+
+Run: ``.venv/bin/python bench/fly.py [--speedups 20,200,max] [--per-bucket 2] [--headwind K]``
+(about two minutes: 20x is real time paced), or ``bench/fly.py --phases [--margin X]
+[--pass-tolerance M] [--wall-clock]`` (a few seconds): one row per leg and stop, then the worst
+gaps.
 """
 
 from __future__ import annotations
@@ -27,10 +38,12 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(1, str(Path(__file__).resolve().parent))
 
-from margin import LoopClock, run_virtual  # bench/margin.py
+from margin import select_deliveries  # bench/margin.py
 
 from gcs.cmd_fly import default_planner, vehicle_options
 from gcs.runner import MissionResult, MissionRunner, RunnerOptions, planning_profile
+from gcs.simflight import SimFlight, simulate
+from gcs.simtime import parse_speedup, run_virtual, speedup_label
 from links.open import open_vehicle
 from links.vehicle import LandedState
 from maps.load import load_map
@@ -65,7 +78,7 @@ async def _sample(vehicle: Any, phases: Phases) -> None:
         if tel is not None and tel.landed != last:
             last = tel.landed
             phases.rows.append((tel.time_s, str(tel.landed), tel.soc))
-        await asyncio.sleep(0.005)  # half a sim tick (10 ms)
+        await asyncio.sleep(0.05)  # half a sim tick (0.1 s)
 
 
 async def fly_one(
@@ -74,11 +87,9 @@ async def fly_one(
 ) -> tuple[MissionResult, Phases]:
     """Fly ``plan`` on a fresh ``sim`` vehicle; the result and the phase samples.
 
-    ``virtual``: the sim's clock reads the loop's (run it under ``run_virtual``)."""
+    ``virtual``: the loop's clock is vehicle time (run it under ``run_virtual``)."""
     vehicle = open_vehicle("sim", vehicle_options(graph, profile, req.source, soc=req.soc,
-                                                  speedup=speedup))
-    if virtual:
-        vehicle.clock = LoopClock(speedup)  # type: ignore[attr-defined]
+                                                  speedup=1.0 if virtual else speedup))
     await vehicle.connect()
     vehicle.payload_kg = req.payload_kg  # type: ignore[attr-defined]
     runner = MissionRunner(vehicle, graph, profile, plan, req, planner=default_planner(),
@@ -109,9 +120,70 @@ def requests(graph: Any, planner: Any, n: int) -> list[tuple[Request, Plan]]:
     return out
 
 
+def digest(flight: SimFlight) -> str:
+    """A short hash of the flight's event records (wall-clock fields left out)."""
+    import hashlib
+    import json
+
+    text = json.dumps(flight.records(), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def speedups_table(graph: Any, profile: DroneProfile, args: argparse.Namespace) -> bool:
+    """Fly each seeded delivery at each speed; print the table; True if all speeds agreed."""
+    speeds = [parse_speedup(t) for t in args.speedups.split(",")]
+    reqs = select_deliveries(graph, profile, seed=args.seed, per_bucket=args.per_bucket)
+    print(f"drone {profile.name}, planner {default_planner()}, margin {args.margin}, headwind "
+          f"{args.headwind}; {len(reqs)} deliveries (bench/margin.py seed {args.seed}); "
+          f"speeds {', '.join(speedup_label(k) for k in speeds)}")
+    print(f"{'delivery':<34} {'speed':>6} {'ok':>3} {'stops':>5} {'repl':>4} "
+          f"{'SoC at stops (arrive/depart)':<44} {'SoC end':>7} {'events':>6} "
+          f"{'digest':<12} {'wall s':>7}")
+    all_same, walls = True, {k: 0.0 for k in speeds}
+    for req in reqs:
+        planner = make_planner(default_planner(), graph, planning_profile(
+            profile, args.margin, payload_kg=req.payload_kg))
+        plan = planner.plan(req)
+        if not isinstance(plan, Plan):
+            print(f"{req.source}->{req.destination}: infeasible at margin {args.margin}")
+            continue
+        name = (f"{req.source}->{req.destination} {req.payload_kg:g}kg "
+                f"{req.soc:g} ({len(plan.stops)})")[:34]
+        seen: list[tuple[Any, str]] = []
+        for k in speeds:
+            f = simulate(graph, profile, req, plan, speedup=k, drain_factor=args.headwind,
+                         options=RunnerOptions(reserve_margin=args.margin))
+            walls[k] += f.wall_s
+            r = f.result
+            socs = " ".join(f"{s.soc_arrive:.3f}/{s.soc_depart:.3f}" for s in r.stops)
+            if len(socs) > 44:
+                socs = socs[:41] + "..."
+            d = digest(f)
+            seen.append((f.outcome(), d))
+            print(f"{name:<34} {speedup_label(k):>6} {'yes' if r.delivered else 'NO':>3} "
+                  f"{len(r.stops):>5} {r.replans:>4} {socs:<44} {r.soc:7.3f} "
+                  f"{len(f.events):>6} {d:<12} {f.wall_s:7.2f}")
+        same = all(x == seen[0] for x in seen)
+        all_same &= same
+        if not same:
+            print(f"{name:<34} DIFFERENT FLIGHTS at different speeds")
+    print("wall seconds in total: " + ", ".join(f"{speedup_label(k)} {w:.1f}"
+                                                 for k, w in walls.items()))
+    print("identical stops, SoC and events at every speed: " + ("yes" if all_same else "NO"))
+    return all_same
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--speedup", type=float, default=25.0)
+    ap.add_argument("--speedups", default="20,200,max",
+                    help="comma-separated speeds to compare (numbers or max)")
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--per-bucket", type=int, default=2)
+    ap.add_argument("--headwind", type=float, default=1.0)
+    ap.add_argument("--phases", action="store_true",
+                    help="planned against flown SoC per leg and stop instead")
+    ap.add_argument("--speedup", type=float, default=25.0,
+                    help="--phases --wall-clock: real time at this speedup")
     ap.add_argument("--margin", type=float, default=RunnerOptions().reserve_margin)
     ap.add_argument("--pass-tolerance", type=float, default=None,
                     help="metres (default: the runner's)")
@@ -122,6 +194,8 @@ def main() -> None:
     city = load_map("sydney-cbd")
     profile = load_profile(city.drone or DEFAULT_PROFILE)
     graph = build_network(city, width_m=profile.width_m, max_range_m=city.max_range_m)
+    if not args.phases:
+        sys.exit(0 if speedups_table(graph, profile, args) else 1)
     opts = RunnerOptions(reserve_margin=args.margin)
     if args.pass_tolerance is not None:
         import dataclasses
@@ -129,7 +203,8 @@ def main() -> None:
         opts = dataclasses.replace(opts, pass_tolerance_m=args.pass_tolerance)
     planner = make_planner(default_planner(), graph, planning_profile(profile, args.margin))
     print(f"drone {profile.name}: stop_soc {profile.stop_soc}, reserve {profile.reserve}, "
-          f"margin {args.margin}, speedup {args.speedup}")
+          f"margin {args.margin}, "
+          f"{'speedup ' + str(args.speedup) if args.wall_clock else 'virtual time'}")
     print(f"{'delivery':<24} {'item':<34} {'planned':>8} {'flown':>8} {'flown-plan':>10}")
     worst_stop, worst_leg = 0.0, 0.0
     land: list[float] = []

@@ -13,14 +13,11 @@ the plan-flight gap into its parts (take-off, landing, hops from or to rest, hop
 through) and prints the smallest margin that kept every flight above the reserve with no
 replan.
 
-Time. The sim steps its physics in 10 ms wall ticks of ``speedup / 100`` simulated seconds and
-the runner polls every 50 ms, so on a busy machine wall-clock jitter moves hand-overs and
-touchdowns by a tick. The flights here run on an event loop with a *virtual* clock instead
-(``VirtualTimeLoop``): sleeps and timeouts advance it at once when nothing is ready, and the
-sim's clock reads it, so each flight is the same sequence of ticks as at ``speedup`` on an idle
-machine, as fast as the CPU allows, and two runs agree exactly (``--repeat`` checks it;
-``--real N`` flies the last N deliveries on the ordinary loop to compare). Work handed to a
-thread (the runner's replans) takes a fixed ``VirtualTimeLoop.solve_s`` of loop time.
+Time. The flights run on gcs.simtime's virtual-time loop, whose clock is vehicle time, shared
+by the sim and the runner: each flight is the same sequence of steps at any speed, as fast as
+the CPU allows, and two runs agree exactly (``--repeat`` checks it; ``--real N`` flies the last
+N deliveries on the ordinary loop at ``--speedup`` to compare). Work handed to a thread (the
+runner's replans) takes a fixed ``gcs.simtime.THREAD_COST_S`` of vehicle time.
 
 The sim's battery failsafe (land below the reserve) is off by default, so that a flight that
 would dip below the reserve shows by how much instead of ending early; ``--failsafe`` keeps it.
@@ -53,7 +50,6 @@ import itertools
 import json
 import math
 import random
-import selectors
 import statistics
 import sys
 import time
@@ -74,7 +70,7 @@ from gcs.runner import (
     StopReached,
     planning_profile,
 )
-from links.kinematics import SimClock
+from gcs.simtime import run_virtual
 from links.open import open_vehicle
 from links.vehicle import LandedState
 from maps.load import load_map
@@ -97,111 +93,6 @@ BUCKETS = ("0", "1", "2", "3+")
 # than links.kinematics.VERTICAL_MOVE_UZ (0.9) at its climb or descent rate, and a hop just
 # under it can tip over mid-flight (see the module docstring).
 STEEP = 0.85
-
-# ----------------------------------------------------------------------- a virtual-time loop
-
-
-class _VirtualSelector(selectors.BaseSelector):
-    """A selector that, instead of blocking for ``timeout``, advances the loop's virtual clock.
-
-    Real I/O (the self-pipe that worker threads wake the loop through) is still polled; while
-    a worker thread runs, the selector blocks for real with the virtual clock stopped.
-    """
-
-    def __init__(self) -> None:
-        self._real = selectors.DefaultSelector()
-        self.now = 0.0
-        self.threads = 0
-
-    def register(self, fileobj: Any, events: int, data: Any = None) -> selectors.SelectorKey:
-        return self._real.register(fileobj, events, data)
-
-    def unregister(self, fileobj: Any) -> selectors.SelectorKey:
-        return self._real.unregister(fileobj)
-
-    def modify(self, fileobj: Any, events: int, data: Any = None) -> selectors.SelectorKey:
-        return self._real.modify(fileobj, events, data)
-
-    def select(self, timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
-        ready = self._real.select(0)
-        if ready or timeout == 0:
-            return ready
-        if self.threads > 0 or timeout is None:
-            return self._real.select(None if self.threads > 0 else timeout)
-        self.now += timeout
-        return []
-
-    def close(self) -> None:
-        self._real.close()
-
-    def get_map(self) -> Any:
-        return self._real.get_map()
-
-
-class VirtualTimeLoop(asyncio.SelectorEventLoop):
-    """An event loop whose ``time()`` is virtual: idle waits take no wall time.
-
-    Work handed to a thread (the runner's replans) takes exactly ``solve_s`` loop seconds,
-    however long it really runs: the clock stops while the thread works, then runs on to
-    ``solve_s`` after the start before the result is delivered (a real solve on Sydney takes
-    10 to 20 ms; at 25x that is a quarter to half a simulated second of flight).
-    """
-
-    solve_s = 0.02
-
-    def __init__(self) -> None:
-        self._vsel = _VirtualSelector()
-        super().__init__(self._vsel)
-
-    def time(self) -> float:
-        return self._vsel.now
-
-    def run_in_executor(  # type: ignore[override]
-        self, executor: Any, func: Callable[..., Any], *args: Any,
-    ) -> Any:
-        inner = super().run_in_executor(executor, func, *args)
-        outer = self.create_future()
-        due = self.time() + self.solve_s
-        self._vsel.threads += 1
-
-        def deliver() -> None:
-            if outer.cancelled():
-                return
-            if inner.cancelled():
-                outer.cancel()
-            elif inner.exception() is not None:
-                outer.set_exception(inner.exception())  # type: ignore[arg-type]
-            else:
-                outer.set_result(inner.result())
-
-        def done(_f: Any) -> None:
-            self._vsel.threads -= 1
-            self.call_at(max(due, self.time()), deliver)
-
-        inner.add_done_callback(done)
-        return outer
-
-
-class LoopClock(SimClock):
-    """The sim's clock on the running loop's ``time()`` (virtual under ``VirtualTimeLoop``)."""
-
-    def __init__(self, speedup: float) -> None:
-        super().__init__(speedup)
-        self._loop0 = asyncio.get_running_loop().time()
-
-    def now(self) -> float:
-        return self._sim0 + (asyncio.get_running_loop().time() - self._loop0) * self.speedup
-
-    def rebase(self, sim_s: float) -> None:
-        self._sim0 = sim_s
-        self._loop0 = asyncio.get_running_loop().time()
-
-
-def run_virtual(coro: Any) -> Any:
-    """Run ``coro`` to completion on a fresh ``VirtualTimeLoop``."""
-    with asyncio.Runner(loop_factory=VirtualTimeLoop) as runner:
-        return runner.run(coro)
-
 
 # ------------------------------------------------------------------------------ the deliveries
 
@@ -359,7 +250,9 @@ async def fly(
     """Fly ``plan`` with the runner on a fresh ``sim`` vehicle (or, ``link="mavlink"``, the
     loopback MAVLink simulator over UDP on 127.0.0.1, in real time at ``speedup``) and
     measure it."""
-    opts = vehicle_options(graph, profile, req.source, soc=req.soc, speedup=speedup)
+    # On the virtual loop the loop's clock is vehicle time (gcs.simtime): the sim at 1x of it.
+    sim_speedup = 1.0 if virtual and link == "sim" else speedup
+    opts = vehicle_options(graph, profile, req.source, soc=req.soc, speedup=sim_speedup)
     mavsim: Any = None
     if link == "mavlink":
         from links.mavsim import MavSim
@@ -379,8 +272,6 @@ async def fly(
             raise
     else:
         vehicle = open_vehicle("sim", opts)
-        if virtual:
-            vehicle.clock = LoopClock(speedup)
         vehicle.payload_kg = req.payload_kg
         if not failsafe:
             vehicle.failsafe_soc = 0.0
@@ -392,7 +283,7 @@ async def fly(
     runner.subscribe(lambda ev: events.append(ev) if not _is_progress(ev) else None)
     tel0 = vehicle.telemetry
     samples = [Sample(tel0.time_s, tel0.landed, tel0.soc, tel0.speed_mps)]
-    sampler = asyncio.create_task(_sample(vehicle, samples, 0.005))
+    sampler = asyncio.create_task(_sample(vehicle, samples, 0.05))
     w0 = time.monotonic()
     try:
         res = await runner.run()

@@ -50,6 +50,17 @@ def positive_number(text: str) -> float:
     return value
 
 
+def speedup_value(text: str) -> float:
+    """An argparse type: ``--speedup``, a finite number > 0, or ``max`` (``math.inf``)."""
+    from gcs.simtime import parse_speedup
+
+    try:
+        value = parse_speedup(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return math.inf if value is None else value
+
+
 def common_parser() -> argparse.ArgumentParser:
     """The options every command takes."""
     p = argparse.ArgumentParser(add_help=False)

@@ -10,11 +10,12 @@ at the nearest rooftop reachable with reserve); a second Ctrl-C stops the progra
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gcs.cli import positive_number
+from gcs.cli import positive_number, speedup_value
 from planners.registry import default_planner
 
 if TYPE_CHECKING:
@@ -37,8 +38,11 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
                    help="sim (default; sim:resets and sim:drains have the battery of "
                         "ArduPilot SITL and of a real Tello), mavlink:<connection string> or "
                         "tello:<ip>")
-    p.add_argument("--speedup", type=positive_number, default=1.0, metavar="K",
-                   help="simulators: run K times faster than real time")
+    p.add_argument("--speedup", type=speedup_value, default=None, metavar="K|max",
+                   help="sim vehicle: play the flight at K times real time, or max (the "
+                        "default: as fast as the CPU goes); the flight is the same at any "
+                        "speed, on one simulated clock. Simulators over sockets (mavlink:, "
+                        "tello:): K times real time (default 1)")
     p.add_argument("--roof-landing", choices=("land", "hover"), default="land",
                    help="land on the roof (default; SITL lands on the ground below) or hover "
                         "at roof height (stops then wait the planned charge time, the battery "
@@ -175,15 +179,31 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     from gcs.flightlog import flights_dir, new_flight_id
     from links import open_vehicle
 
+    simulated = _in_process(args.vehicle)
+    if args.speedup is None:
+        args.speedup = math.inf if simulated else 1.0
+    elif math.isinf(args.speedup) and not simulated:
+        from gcs.cli import UsageError
+
+        msg = (f"--speedup max needs the in-process vehicle (--vehicle sim); {args.vehicle} "
+               "runs in real time: give a number")
+        raise UsageError(msg)
     log_path = flights_dir() / f"{new_flight_id(request.source, request.destination)}.jsonl"
     tlog = log_path.with_suffix(".tlog") if args.vehicle.startswith("mavlink:") else None
+    # The in-process vehicle runs on the loop's clock, which is vehicle time (gcs.simtime):
+    # speedup 1 of the loop, the loop paced at --speedup.
     opts = vehicle_options(graph, profile, request.source, soc=request.soc,
-                           speedup=args.speedup, tlog=tlog)
+                           speedup=1.0 if simulated else args.speedup, tlog=tlog)
     vehicle = open_vehicle(args.vehicle, opts)  # a bad URL fails here, before any log exists
     log = FlightLog(log_path)
+    coro = _fly_async(args, vehicle, graph, profile, name, request, result, log, opts)
     try:
-        res = asyncio.run(_fly_async(args, vehicle, graph, profile, name, request, result, log,
-                                     opts))
+        if simulated:
+            from gcs.simtime import run_virtual
+
+            res = run_virtual(coro, None if math.isinf(args.speedup) else args.speedup)
+        else:
+            res = asyncio.run(coro)
     finally:
         log.close()
     if args.json:
@@ -198,6 +218,11 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     print(f"skyway: not delivered ({res.outcome}): {res.reason}; flight log {log.path}",
           file=sys.stderr)
     return EXIT_ABORTED
+
+
+def _in_process(url: str) -> bool:
+    """``sim``, ``sim:resets``, ``sim:drains``: the in-process vehicle, on simulated time."""
+    return url == "sim" or url.startswith("sim:")
 
 
 def summary_json(res: MissionResult, log_path: Path) -> dict[str, Any]:
@@ -229,7 +254,8 @@ async def _fly_async(
     log.write({"kind": "start", "source": request.source, "destination": request.destination,
                "vehicle": args.vehicle, "map": args.map, "drone": profile.name,
                "planner": planner, "request": _request_json(request), "plan": plan.to_json(),
-               "speedup": args.speedup, "tlog": str(opts.tlog) if opts.tlog else None})
+               "speedup": "max" if math.isinf(args.speedup) else args.speedup,
+               "tlog": str(opts.tlog) if opts.tlog else None})
     await vehicle.connect(timeout_s=args.connect_timeout)
     try:
         if hasattr(vehicle, "payload_kg"):
@@ -286,19 +312,17 @@ def _request_json(r: Request) -> dict[str, Any]:
 
 
 def log_writer(log: FlightLog, *, progress_every_s: float = 1.0) -> Any:
-    """A runner subscriber writing every event to ``log``; progress at most every second."""
-    import time
-
+    """A runner subscriber writing every event to ``log``; progress at most every second of
+    mission time (so that the log is the same at any speedup)."""
     from gcs.runner import Charging, Progress
 
     last: dict[str, float] = {}
 
     def write(ev: Event) -> None:
         if isinstance(ev, Progress | Charging):
-            now = time.monotonic()
-            if now - last.get(ev.kind, -1e9) < progress_every_s:
+            if ev.t - last.get(ev.kind, -1e9) < progress_every_s:
                 return
-            last[ev.kind] = now
+            last[ev.kind] = ev.t
         log.write(ev.to_json())
 
     return write

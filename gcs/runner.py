@@ -287,9 +287,11 @@ class RunnerOptions:
     pass_lead_s: float = 1.5
     soc_margin: float = 0.1
     reserve_margin: float = 0.1  # replans keep SoC >= reserve + this (see planning_profile)
-    link_timeout_s: float = 10.0  # wall seconds to wait for a lost link
+    link_timeout_s: float = 10.0  # loop seconds (wall; vehicle time on a virtual loop) to wait
+    # for a lost link
     link_loss_s: float = 2.0  # heartbeat age (1 Hz heartbeats: two missed) taken as a lost link
-    tick_s: float = 0.05  # wall seconds between progress checks
+    tick_s: float = 0.05  # loop seconds between progress checks (see gcs.simtime)
+    charge_report_s: float = 1.0  # mission seconds between Charging events while charging
     charge_tolerance: float = 0.002
     late_tolerance_s: float = 5.0
     replan_hover_s: float = 10.0  # vehicle seconds to hover for a replan before landing
@@ -909,11 +911,11 @@ class MissionRunner:
                                      reason="pad charged slower than planned"))
                 self._s.replan_why = self._s.replan_why or f"slow charging at {node}"
                 break
-            if time.monotonic() - last_emit >= 0.25:
-                last_emit = time.monotonic()
+            if now - last_emit >= self.options.charge_report_s:
+                last_emit = now
                 eta = now + charge_time(self.profile, tel.soc, target, rate)
                 self._emit(Charging(t=now, node=node, soc=tel.soc, target=target, eta_s=eta))
-            # Poll finely: at a high speedup one tick is many simulated seconds of charge.
+            # Poll finely: a fast pad charges a lot in one tick.
             await asyncio.sleep(self.options.tick_s / 5)
         tel = self._tel()
         self._emit(Charging(t=self.now(), node=node, soc=tel.soc, target=target, eta_s=self.now()))
@@ -1287,12 +1289,13 @@ class MissionRunner:
             x=last.x if last else math.nan, y=last.y if last else math.nan,
             z=last.z if last else math.nan,
         ))
-        lost_at = time.monotonic()
-        while time.monotonic() - lost_at < self.options.link_timeout_s:
+        clock = asyncio.get_running_loop().time  # wall time, or vehicle time on a virtual loop
+        lost_at = clock()
+        while clock() - lost_at < self.options.link_timeout_s:
             await asyncio.sleep(self.options.tick_s)
             tel = self.vehicle.telemetry
             if tel is not None and not self._link_down(tel):
-                self._emit(LinkRestored(t=self.now(), outage_s=time.monotonic() - lost_at))
+                self._emit(LinkRestored(t=self.now(), outage_s=clock() - lost_at))
                 if tel.landed == LandedState.ON_GROUND:
                     msg = "link restored but the vehicle's failsafe had landed it"
                     raise _LinkDown(msg)

@@ -77,6 +77,9 @@ class Kinematics:
     _aim_vertical: bool = field(default=False, init=False, repr=False)
     _drain: Callable[[DroneProfile, float], float] = field(init=False, repr=False)
     _charge: Callable[[DroneProfile, float, float | None], float] = field(init=False, repr=False)
+    _grid: dict[tuple[int, int], list[int]] = field(default_factory=dict, init=False, repr=False)
+    _grid_of: tuple[PadSpec, ...] | None = field(default=None, init=False, repr=False)
+    _cell: float = field(default=1.0, init=False, repr=False)
 
     def __post_init__(self) -> None:
         import planners.energy as energy
@@ -91,12 +94,33 @@ class Kinematics:
 
     # --- queries --------------------------------------------------------------------------
     def pad_at(self, x: float, y: float) -> PadSpec | None:
-        """The pad whose disc covers (x, y), the highest first; None outside every pad."""
+        """The pad whose disc covers (x, y), the highest first; None outside every pad.
+
+        Looked up in a grid of cells at least a pad's diameter wide (built once per ``pads``),
+        so a physics step costs the same on a map of ten pads or of thousands."""
+        if self._grid_of is not self.pads:
+            self._index_pads()
+        cell = self._cell
+        cx, cy = math.floor(x / cell), math.floor(y / cell)
+        near: list[int] = []
+        for i in (cx - 1, cx, cx + 1):
+            for j in (cy - 1, cy, cy + 1):
+                near.extend(self._grid.get((i, j), ()))
         best: PadSpec | None = None
-        for p in self.pads:
+        for k in sorted(near):  # the pads' own order breaks ties, as a scan of all of them
+            p = self.pads[k]
             if (x - p.x) ** 2 + (y - p.y) ** 2 <= p.radius_m**2 and (best is None or p.z > best.z):
                 best = p
         return best
+
+    def _index_pads(self) -> None:
+        self._cell = max(2.0 * max((p.radius_m for p in self.pads), default=1.0), 1.0)
+        grid: dict[tuple[int, int], list[int]] = {}
+        for k, p in enumerate(self.pads):
+            key = (math.floor(p.x / self._cell), math.floor(p.y / self._cell))
+            grid.setdefault(key, []).append(k)
+        self._grid = grid
+        self._grid_of = self.pads
 
     def ground_z(self, x: float, y: float) -> float:
         """Height of what the vehicle would land on at (x, y): a pad's roof, else the ground."""

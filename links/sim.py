@@ -1,9 +1,12 @@
 """The ``sim`` backend: an in-process simulated copter, no sockets, for fast tests and demos.
 
 It steps the same ``links.kinematics.Copter`` as the MAVLink simulator in an asyncio task, on a
-simulated clock that runs ``opts.speedup`` times real time. Landing on a pad with a charger
-recharges it; ``drain_factor`` and ``payload_kg`` may be changed at run time (headwind
-injection, parcels); below ``failsafe_soc`` (the profile's reserve) it lands where it is.
+``links.simclock.LoopClock``: ``opts.speedup`` times the event loop's clock. On an ordinary loop
+that is a sped-up real-time flight; on ``gcs.simtime.VirtualTimeLoop`` (speedup 1) the loop's
+time is vehicle time, shared with the mission runner, so the flight is deterministic. Landing
+on a pad with a charger recharges it; ``drain_factor`` and ``payload_kg`` may be changed at run
+time (headwind injection, parcels); below ``failsafe_soc`` (the profile's reserve) it lands
+where it is.
 """
 
 from __future__ import annotations
@@ -14,7 +17,8 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from links.kinematics import PHYSICS_DT, Copter, LocalFrame, SimClock, battery_voltage
+from links.kinematics import PHYSICS_DT, Copter, LocalFrame, battery_voltage
+from links.simclock import LoopClock
 from links.vehicle import (
     CommandDenied,
     LandedState,
@@ -30,7 +34,7 @@ if TYPE_CHECKING:
 
 MAV_RESULT_DENIED = 2
 MAV_RESULT_FAILED = 4
-TICK_S = 0.01  # wall seconds between physics catch-ups
+TICK_S = 0.1  # vehicle seconds between physics catch-ups (and telemetry snapshots)
 MAX_CATCHUP_S = 30.0  # simulated seconds stepped at most per tick; beyond that the clock slips
 
 
@@ -45,7 +49,7 @@ class SimVehicle(Vehicle):
         self.copter.kin.pad_charging = opts.battery == "charges"
         self.copter.set_mode("GUIDED")
         self.frame = LocalFrame(opts.origin)
-        self.clock = SimClock(opts.speedup)
+        self.clock = LoopClock(opts.speedup)
         self._task: asyncio.Task[None] | None = None
         self._telemetry: Telemetry | None = None
         self._changed: asyncio.Event | None = None
@@ -113,11 +117,11 @@ class SimVehicle(Vehicle):
             if lag > MAX_CATCHUP_S:
                 lag = MAX_CATCHUP_S
                 self.clock.rebase(self.copter.state.time_s + lag)
-            steps = int(lag / PHYSICS_DT)
+            steps = int(lag / PHYSICS_DT + 1e-6)  # whole steps; 0.1 / 0.02 is 5, not 4
             for _ in range(steps):
                 self.copter.step(PHYSICS_DT)
             self._snapshot()
-            await asyncio.sleep(TICK_S)
+            await asyncio.sleep(TICK_S / self.clock.speedup)
 
     def _snapshot(self) -> None:
         s = self.copter.state

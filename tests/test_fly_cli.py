@@ -1,4 +1,8 @@
-"""``skyway fly`` and ``skyway logs`` end to end: real processes, real UDP sockets, kill -9."""
+"""``skyway fly`` and ``skyway logs`` end to end: real processes, real UDP sockets, kill -9.
+
+``fly --vehicle sim`` runs on simulated time at ``--speedup max`` (the default); the MAVLink
+flights run over real sockets in real time (at 20x) and are marked ``slow``.
+"""
 
 from __future__ import annotations
 
@@ -18,7 +22,7 @@ from gcs.cli import main
 from gcs.flightlog import read_log
 from planners.energy import DroneProfile
 from planners.plan import Plan, Request
-from tests.test_runner_sim import sydney_network, two_stop_request
+from tests.helpers_flights import sydney_network, two_stop_request
 
 ROOT = Path(__file__).resolve().parents[1]
 SKYWAY = [sys.executable, "-m", "gcs"]
@@ -42,7 +46,7 @@ def test_fly_on_sim_prints_the_summary_and_keeps_a_log(
     _graph, _profile, req, plan = delivery
     proc = subprocess.run(
         [*SKYWAY, "fly", "--from", req.source, "--to", req.destination, "--payload",
-         str(req.payload_kg), "--speedup", "50", "--json"],
+         str(req.payload_kg), "--json"],
         env=_env(tmp_path), capture_output=True, text=True, timeout=90, cwd=ROOT,
     )
     assert proc.returncode == 0, proc.stderr
@@ -105,6 +109,52 @@ def test_fly_exit_codes(delivery: Any, tmp_path: Path, monkeypatch: pytest.Monke
     assert not (tmp_path / "flights").exists()
 
 
+@pytest.mark.parametrize("value", ["0", "-2", "fast", "inf", "nan"])
+def test_fly_refuses_a_bad_speedup_in_one_line(
+    delivery: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str], value: str,
+) -> None:
+    _graph, _profile, req, _plan = delivery
+    monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))
+    with pytest.raises(SystemExit) as exc:
+        main(["fly", "--from", req.source, "--to", req.destination, f"--speedup={value}"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--speedup" in err[0] and "'max'" in err[0] and value in err[0]
+    # max is for the in-process vehicle only: a simulator over sockets runs in real time
+    code = main(["fly", "--from", req.source, "--to", req.destination, "--speedup", "max",
+                 "--vehicle", "mavlink:udpin:127.0.0.1:9"])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--speedup max" in err[0] and "--vehicle sim" in err[0]
+    assert not (tmp_path / "flights").exists()
+
+
+def test_fly_on_sim_is_the_same_flight_at_any_speedup(
+    delivery: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The issue's reproduction, on the two-stop delivery: the flown stops, SoC and events
+    (as logged) are identical at 200x and at max."""
+    _graph, _profile, req, _plan = delivery
+    monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))
+    runs = []
+    for speedup in ("200", "max"):
+        assert main(["fly", "--from", req.source, "--to", req.destination, "--payload",
+                     str(req.payload_kg), "--speedup", speedup, "--json"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        records = [r for r in read_log(Path(out["flight_log"])) if r["kind"] != "start"]
+        for r in records:
+            r.pop("solve_wall_s", None)
+            r.pop("wall", None)  # the log's wall-clock stamp
+            r.get("plan", {}).pop("solve_ms", None)
+            r.pop("flight_log", None)
+        out.pop("flight_log")
+        runs.append((out, records))
+    assert runs[0][0]["delivered"] and len(runs[0][1]) > 10
+    assert runs[0] == runs[1]
+
+
 def test_fly_a_vehicle_that_cannot_charge_exits_4_on_the_pad_with_its_log(
     delivery: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
@@ -114,7 +164,7 @@ def test_fly_a_vehicle_that_cannot_charge_exits_4_on_the_pad_with_its_log(
     _graph, _profile, req, plan = delivery
     monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))
     code = main(["fly", "--from", req.source, "--to", req.destination, "--payload",
-                 str(req.payload_kg), "--speedup", "75", "--vehicle", "sim:drains", "--json"])
+                 str(req.payload_kg), "--vehicle", "sim:drains", "--json"])
     cap = capsys.readouterr()
     assert code == 4
     out = json.loads(cap.out)
@@ -158,6 +208,7 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+@pytest.mark.slow
 def test_simulator_killed_mid_flight(delivery: Any, tmp_path: Path) -> None:
     """kill -9 the MAVLink simulator mid-leg: link loss logged within 3 s, clear exit 4."""
     _graph, _profile, req, _plan = delivery
@@ -214,6 +265,7 @@ def test_simulator_killed_mid_flight(delivery: Any, tmp_path: Path) -> None:
     assert log.with_suffix(".tlog").stat().st_size > 0  # the MAVLink tlog survives too
 
 
+@pytest.mark.slow
 def test_fly_over_mavlink_against_a_skyway_sim_mavlink_process(tmp_path: Path) -> None:
     """``skyway sim mavlink`` in one process, ``skyway fly --vehicle mavlink:...`` in another,
     over real UDP: delivered (exit 0), the summary names the path, the log and the tlog exist."""

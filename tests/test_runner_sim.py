@@ -1,14 +1,15 @@
 """The mission runner on the in-process ``sim`` vehicle, over the bundled Sydney map.
 
 Every flight is a real simulated flight (links.sim.SimVehicle stepping the shared kinematics and
-the planners' energy model) at a 50x speedup; plans come from the registered planners.
+the planners' energy model) on the virtual-time loop (gcs.simtime): the loop's clock is vehicle
+time, shared by the vehicle and the runner, so each flight is deterministic and as fast as the
+CPU goes; plans come from the registered planners.
 """
 
 from __future__ import annotations
 
 import asyncio
 import dataclasses
-import functools
 import itertools
 import math
 from collections.abc import Callable
@@ -35,29 +36,17 @@ from gcs.runner import (
     StopReached,
     planning_profile,
 )
+from gcs.simtime import run_virtual
 from links import LandedState, open_vehicle
-from maps.load import load_map
-from maps.network import build_network
-from planners.energy import DEFAULT_PROFILE, DroneProfile, flight_soc, load_profile
+from planners.energy import DroneProfile, flight_soc, load_profile
 from planners.plan import Plan, Request
 from planners.registry import default_planner, make_planner
+from tests.helpers_flights import sydney_network, two_stop_request
 
-SPEEDUP = 75.0
 MARGIN = RunnerOptions().reserve_margin
 SOC_TOL = 0.03  # flown against planned SoC at every stop and at delivery
 TIME_TOL_S = 5.0  # flown against planned time at every stop
-# The sim steps its physics in wall-clock ticks (10 ms, so speedup/100 simulated seconds): the
-# plan-agreement test flies at 25x, where a tick is 0.25 s (under 4 m at cruise).
-AGREE_SPEEDUP = 25.0
-
-
-@functools.cache
-def sydney_network() -> tuple[Any, DroneProfile]:
-    """The bundled Sydney network for its default drone, built once per test session."""
-    city = load_map("sydney-cbd")
-    profile = load_profile(city.drone or DEFAULT_PROFILE)
-    graph = build_network(city, width_m=profile.width_m, max_range_m=city.max_range_m)
-    return graph, profile
+FLIGHT_BOUND_S = 7200.0  # vehicle seconds: no test flight is near this long
 
 
 @pytest.fixture(scope="module")
@@ -65,64 +54,13 @@ def sydney() -> tuple[Any, DroneProfile]:
     return sydney_network()
 
 
-def two_stop_request(graph: Any, profile: DroneProfile) -> tuple[Request, Plan]:
-    key = (id(graph), profile)
-    if key not in _REQUESTS:
-        _REQUESTS[key] = _two_stop_request(graph, profile)
-    return _REQUESTS[key]
-
-
-_REQUESTS: dict[tuple[int, DroneProfile], tuple[Request, Plan]] = {}
-
-
-def _two_stop_request(graph: Any, profile: DroneProfile) -> tuple[Request, Plan]:
-    """A south-to-north delivery with the lightest parcel that needs >= 2 charging stops.
-
-    Among the southern and northern ends of the map it takes the pair whose plan climbs and
-    descends least steeply: the simulated copter climbs at 3 m/s and descends at 2 m/s, so a
-    steep roof-to-roof hop takes longer than the energy model's 3D length at cruise speed
-    (``vertical_excess_s``; a gap the model does not price, see gcs/runner.py).
-    """
-    nodes = sorted(graph.nodes, key=lambda n: graph.nodes[n]["y"])
-    planners = {kg: make_planner(default_planner(), graph,
-                                 planning_profile(profile, MARGIN, payload_kg=kg))
-                for kg in (0.0, 2.0, 4.0, 6.0)}
-    best: tuple[float, Request, Plan] | None = None
-    for src in nodes[:6]:
-        for dst in nodes[-8:]:
-            for payload, planner in planners.items():
-                req = Request(src, dst, payload_kg=payload)
-                plan = planner.plan(req)
-                if isinstance(plan, Plan) and len(plan.stops) >= 2:
-                    steep = sum(vertical_excess_s(graph, profile, a, b)
-                                for a, b in zip(plan.path, plan.path[1:], strict=False))
-                    if best is None or steep < best[0]:
-                        best = (steep, req, plan)
-                    break
-    if best is None:
-        pytest.fail("no south-north request on the map needs two stops")
-    return best[1], best[2]
-
-
-def vertical_excess_s(graph: Any, profile: DroneProfile, a: str, b: str) -> float:
-    """Seconds the simulator's climb/descent limits add to hop a-b over the model's L / speed."""
-    from links.kinematics import Kinematics
-
-    kin = Kinematics(profile)  # the simulators' default vertical rates
-    climb, descent = kin.climb_mps, kin.descent_mps
-    length = float(graph[a][b]["length"])
-    dz = float(graph.nodes[b]["z"]) - float(graph.nodes[a]["z"])
-    vz = abs(dz) / length * profile.speed_mps
-    limit = climb if dz > 0 else descent
-    return 0.0 if vz <= limit else length / profile.speed_mps * (vz / limit - 1.0)
-
-
 async def fly(
     graph: Any, profile: DroneProfile, req: Request, plan: Plan, *, log: FlightLog | None = None,
     drain_factor: float = 1.0, hook: Callable[[MissionRunner, Event], None] | None = None,
-    options: RunnerOptions | None = None, speedup: float = SPEEDUP, battery: str = "charges",
+    options: RunnerOptions | None = None, battery: str = "charges",
 ) -> tuple[MissionResult, list[Event], Any]:
-    opts = vehicle_options(graph, profile, req.source, speedup=speedup)
+    """Fly ``plan`` on a fresh sim vehicle; run it under ``run_virtual``."""
+    opts = vehicle_options(graph, profile, req.source)
     vehicle = open_vehicle(f"sim:{battery}", opts)
     await vehicle.connect()
     vehicle.payload_kg = req.payload_kg  # type: ignore[attr-defined]
@@ -136,7 +74,7 @@ async def fly(
     if hook is not None:
         runner.subscribe(lambda ev: hook(runner, ev))
     try:
-        result = await asyncio.wait_for(runner.run(), timeout=60)
+        result = await asyncio.wait_for(runner.run(), timeout=FLIGHT_BOUND_S)
         return result, events, vehicle.telemetry
     finally:
         await vehicle.close()
@@ -154,7 +92,7 @@ def test_two_stop_delivery_flies_as_planned(sydney: tuple[Any, DroneProfile],
     log = FlightLog(tmp_path / "f.jsonl")
     log.write({"kind": "start", "source": req.source, "destination": req.destination,
                "vehicle": "sim", "plan": plan.to_json()})
-    res, events, tel = asyncio.run(fly(graph, profile, req, plan, log=log, speedup=AGREE_SPEEDUP))
+    res, events, tel = run_virtual(fly(graph, profile, req, plan, log=log))
     log.close()
     assert res.delivered and res.outcome == "delivered", res.reason
     assert res.replans == 0
@@ -204,7 +142,7 @@ def test_headwind_replans_and_diverts_never_below_reserve(
 ) -> None:
     graph, profile = sydney
     req, plan = two_stop_request(graph, profile)
-    res, events, tel = asyncio.run(fly(graph, profile, req, plan, drain_factor=1.4))
+    res, events, tel = run_virtual(fly(graph, profile, req, plan, drain_factor=1.4))
     replans = [e for e in events if isinstance(e, Replanned)]
     assert replans, "a 40 % headwind must trigger a replan"
     assert any(e.divert for e in replans)
@@ -227,7 +165,7 @@ def test_a_pad_turning_busy_mid_flight_causes_a_replan(sydney: tuple[Any, DroneP
             marked.append(True)
             runner.mark_busy(first, (0.0, 1e6))
 
-    res, events, _ = asyncio.run(fly(graph, profile, req, plan, hook=hook))
+    res, events, _ = run_virtual(fly(graph, profile, req, plan, hook=hook))
     replans = [e for e in events if isinstance(e, Replanned)]
     assert replans and "busy" in replans[0].why
     assert all(s["node"] != first for s in replans[0].plan["stops"])
@@ -245,7 +183,7 @@ def test_abort_lands_on_the_nearest_rooftop_of_the_leg(sydney: tuple[Any, DroneP
         if isinstance(ev, Progress) and ev.distance_left_m < 0.4 * graph[ev.frm][ev.to]["length"]:
             runner.abort()
 
-    res, events, tel = asyncio.run(fly(graph, profile, req, plan, hook=hook))
+    res, events, tel = run_virtual(fly(graph, profile, req, plan, hook=hook))
     assert not res.delivered and res.outcome == "aborted"
     ab = [e for e in events if isinstance(e, Aborted)]
     assert len(ab) == 1 and ab[0].cause == "user"
@@ -274,7 +212,7 @@ def test_a_plan_that_fails_verification_never_takes_off(sydney: tuple[Any, Drone
         finally:
             await vehicle.close()
 
-    tel = asyncio.run(go())
+    tel = run_virtual(go())
     assert not tel.armed and tel.landed is LandedState.ON_GROUND
 
 
@@ -286,7 +224,7 @@ def test_hover_policy_holds_at_roof_height_and_lands_after_delivery(
     graph, profile = sydney
     req, plan = two_stop_request(graph, profile)
     opts = RunnerOptions(roof_landing="hover")
-    res, events, tel = asyncio.run(fly(graph, profile, req, plan, options=opts))
+    res, events, tel = run_virtual(fly(graph, profile, req, plan, options=opts))
     assert res.delivered, res.reason
     assert [s.node for s in res.stops] == [s.node for s in plan.stops]
     held = [e for e in events if isinstance(e, StopReached | Delivered)]
@@ -310,7 +248,7 @@ def test_sitl_like_battery_waits_the_planned_charge_and_is_reset(
     the vehicle clock, then the estimate is reset to the planned SoC; the plan is flown."""
     graph, profile = sydney
     req, plan = two_stop_request(graph, profile)
-    res, events, tel = asyncio.run(fly(graph, profile, req, plan, battery="resets"))
+    res, events, tel = run_virtual(fly(graph, profile, req, plan, battery="resets"))
     assert res.delivered, res.reason
     assert res.replans == 0
     assert [s.node for s in res.stops] == [s.node for s in plan.stops]
@@ -334,7 +272,7 @@ def test_a_vehicle_that_cannot_charge_or_reset_stays_on_the_first_pad(
     graph, profile = sydney
     req, plan = two_stop_request(graph, profile)
     first = plan.stops[0]
-    res, events, tel = asyncio.run(fly(graph, profile, req, plan, battery="drains"))
+    res, events, tel = run_virtual(fly(graph, profile, req, plan, battery="drains"))
     assert not res.delivered and res.outcome == "aborted"
     assert res.node == first.node
     assert f"landed at {first.node}" in res.reason and "swap the battery" in res.reason
@@ -407,9 +345,9 @@ def test_after_a_replan_in_the_air_the_new_plan_starts_over_the_node(
             if isinstance(ev, LegStarted) and node == passed:
                 runner.abort()  # seen what matters: land at the nearest rooftop
 
-    # 10x: a replan's solve (milliseconds of wall time) is far inside the hover allowance, so
-    # the runner replans in the air instead of landing for it
-    res, _events, _tel = asyncio.run(fly(graph, profile, req, plan, hook=hook, speedup=10.0))
+    # A replan's solve (a fixed gcs.simtime.THREAD_COST_S of vehicle time) is far inside the
+    # hover allowance, so the runner replans in the air instead of landing for it
+    res, _events, _tel = run_virtual(fly(graph, profile, req, plan, hook=hook))
     kinds = [(k, n) for k, n, _ in seen]
     assert ("replanned", passed) in kinds and ("stop_reached", passed) not in kinds, seen
     leg = next(off for k, n, off in seen if k == "leg_started" and n == passed)
@@ -434,7 +372,7 @@ def test_a_stop_that_turns_busy_on_the_way_in_is_not_landed_on(
             marked.append(runner.now())
             runner.mark_busy(first, (runner.now(), runner.now() + 3600.0))
 
-    res, events, _ = asyncio.run(fly(graph, profile, req, plan, hook=hook, speedup=25.0))
+    res, events, _ = run_virtual(fly(graph, profile, req, plan, hook=hook))
     assert marked
     landed = [e.node for e in events if isinstance(e, StopReached)]
     assert first not in landed, landed
@@ -465,7 +403,7 @@ def test_a_touchdown_on_the_way_replans_without_that_segment() -> None:
     req = Request("A", "B")
     plan = make_planner(default_planner(), g, planning_profile(profile, MARGIN)).plan(req)
     assert isinstance(plan, Plan) and plan.path == ("A", "B")
-    res, events, tel = asyncio.run(fly(g, profile, req, plan, speedup=25.0))
+    res, events, tel = run_virtual(fly(g, profile, req, plan))
     down = [e for e in events if isinstance(e, Deviation) and "touched down on A" in e.reason]
     assert len(down) == 1, [getattr(e, "reason", e.kind) for e in events]
     assert res.delivered, res.reason

@@ -1,4 +1,8 @@
-"""The in-process ``sim`` vehicle: flight, pads, charging, energy, failsafe, telemetry."""
+"""The in-process ``sim`` vehicle: flight, pads, charging, energy, failsafe, telemetry.
+
+Every flight runs on the virtual-time loop (gcs.simtime): the loop's clock is vehicle time, so
+sleeps below are vehicle seconds and the tests are deterministic and take no idle wall time.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +11,7 @@ import math
 
 import pytest
 
+from gcs.simtime import run_virtual
 from links import (
     BadVehicleUrl,
     CommandDenied,
@@ -26,11 +31,11 @@ PAD = PadSpec(x=120.0, y=-40.0, z=25.0, radius_m=3.0, name="roof")
 
 
 def run(coro: object) -> object:
-    return asyncio.run(coro)  # type: ignore[arg-type]
+    return run_virtual(coro)  # type: ignore[arg-type]
 
 
 def make(**kw: object) -> SimVehicle:
-    opts = VehicleOptions(profile=PROFILE, pads=(PAD,), speedup=200.0, **kw)  # type: ignore[arg-type]
+    opts = VehicleOptions(profile=PROFILE, pads=(PAD,), speedup=1.0, **kw)  # type: ignore[arg-type]
     v = open_vehicle("sim", opts)
     assert isinstance(v, SimVehicle)
     return v
@@ -57,7 +62,7 @@ def test_delivery_pattern_with_recharge() -> None:
             assert abs(t.z - PAD.z) < 1e-6 and math.hypot(t.x - PAD.x, t.y - PAD.y) < 1.5
             soc_landed = t.soc
             assert soc_landed < 0.9
-            await asyncio.sleep(0.15)  # 30 simulated seconds on the charger
+            await asyncio.sleep(30.0)  # on the charger
             t2 = v.telemetry
             assert t2 is not None and t2.soc > soc_landed + 0.1
             await v.arm()
@@ -194,7 +199,7 @@ def test_return_home_and_hold() -> None:
             assert t is not None and t.mode == "LOITER"
             await v.return_home()
             for _ in range(500):
-                await asyncio.sleep(0.01)
+                await asyncio.sleep(2.0)
                 t = v.telemetry
                 assert t is not None
                 if t.landed is LandedState.ON_GROUND:
@@ -262,7 +267,7 @@ def test_sim_battery_kinds(url: str, charges: bool, resets: bool) -> None:
     """``sim:resets`` has ArduPilot SITL's battery (drains on a charger pad, accepts a reset),
     ``sim:drains`` a real Tello's (drains, refuses a reset)."""
     opts = VehicleOptions(profile=PROFILE, pads=(PAD,), start=(PAD.x, PAD.y, PAD.z),
-                          soc=0.5, speedup=200.0)
+                          soc=0.5, speedup=1.0)
     v = open_vehicle(url, opts)
     assert isinstance(v, SimVehicle) and v.url == (url if url != "sim:charges" else "sim")
     assert v.can_charge is charges
@@ -272,14 +277,14 @@ def test_sim_battery_kinds(url: str, charges: bool, resets: bool) -> None:
         try:
             t0 = v.telemetry
             assert t0 is not None
-            await asyncio.sleep(0.2)  # 40 simulated seconds on the charger pad, disarmed
+            await asyncio.sleep(40.0)  # on the charger pad, disarmed
             t1 = v.telemetry
             assert t1 is not None
             return await v.set_battery(0.9), t0.soc, t1.soc
         finally:
             await v.close()
 
-    accepted, before, after = asyncio.run(go())
+    accepted, before, after = run_virtual(go())
     assert accepted is resets
     assert (after > before) is charges
     assert v.copter.state.soc == pytest.approx(0.9 if resets else after, abs=0.02)
