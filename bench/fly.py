@@ -8,6 +8,15 @@ replans, SoC at each stop and at the end, the number of events and a digest of t
 (without wall-clock fields), and the wall seconds; then whether every speed gave the identical
 flight. ``--headwind K`` flies them against a headwind (replans).
 
+Tello (``--tello``, under ``flock /tmp/skyway-tello.lock``): the honest limit of the Tello
+emulator, which runs over real UDP on its own clock and cannot share the runner's. Test-bed
+deliveries (``TELLO_DELIVERIES``) flown by ``skyway fly`` against the emulator at 1x and at
+each of ``--tello-speedups`` (``--tello-reps`` times each); a flight matches when it delivers
+on the same path with the same stops and its SoC is within 0.01 of the 1x flight. Prints, per
+speed, the matches and the link lag (vehicle seconds the emulator runs ahead of the last state
+packet the link saw, from the flight log's ``link_lag`` record), then the highest speed at
+which every flight matched (``links.tellosim.MAX_SPEEDUP`` is set from it).
+
 Phases (``--phases``): each delivery is planned as ``skyway fly`` plans it (the default
 planner, the reserve raised by the runner's margin) and flown by the mission runner on the
 in-process simulator. A sampler reads the vehicle's telemetry at every physics tick to split
@@ -19,9 +28,10 @@ allows); ``--wall-clock`` flies on the ordinary loop at ``--speedup`` instead. b
 sweeps the reserve margin over a seeded set of deliveries.
 
 Run: ``.venv/bin/python bench/fly.py [--speedups 20,200,max] [--per-bucket 2] [--headwind K]``
-(about two minutes: 20x is real time paced), or ``bench/fly.py --phases [--margin X]
-[--pass-tolerance M] [--wall-clock]`` (a few seconds): one row per leg and stop, then the worst
-gaps.
+(about two minutes: 20x is real time paced); ``flock /tmp/skyway-tello.lock .venv/bin/python
+bench/fly.py --tello [--tello-speedups 10,20,30,40,50] [--tello-reps 3]`` (about two minutes);
+or ``bench/fly.py --phases [--margin X] [--pass-tolerance M] [--wall-clock]`` (a few seconds):
+one row per leg and stop, then the worst gaps.
 """
 
 from __future__ import annotations
@@ -173,6 +183,76 @@ def speedups_table(graph: Any, profile: DroneProfile, args: argparse.Namespace) 
     return all_same
 
 
+TELLO_DELIVERIES = (("A", "H"), ("H", "A"), ("C", "G"))
+
+
+def tello_flight(src: str, dst: str, speedup: float, host: str) -> dict[str, Any]:
+    """``skyway fly`` (in-process) against a fresh Tello emulator on ``host``: the ``--json``
+    summary plus the log's ``link_lag`` record."""
+    import contextlib
+    import io
+    import json
+    import os
+    import tempfile
+
+    from gcs.cli import main as skyway
+    from gcs.flightlog import read_log
+    from gcs.sim_tello import emulator_pads
+    from links.tellosim import TelloEmulator
+
+    city = load_map("testbed")
+    mid = next(b.mission_pad for b in city.buildings if b.id == src)
+    emu = TelloEmulator(host=host, pads=emulator_pads(city), start_pad=mid, profile="tello-edu",
+                        speedup=speedup, state_hz=min(10.0 * speedup, 50.0))
+    out = io.StringIO()
+    with tempfile.TemporaryDirectory() as data:
+        os.environ["SKYWAY_DATA_DIR"] = data
+        with emu, contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+            skyway(["fly", "--map", "testbed", "--drone", "tello-edu", "--from", src, "--to", dst,
+                    "--vehicle", emu.url, "--speedup", f"{speedup:g}", "--json"])
+        summary: dict[str, Any] = json.loads(out.getvalue())
+        lag = next((r for r in read_log(Path(summary["flight_log"]))
+                    if r["kind"] == "link_lag"), {})
+    summary["link_lag"] = lag
+    return summary
+
+
+def tello_limit(args: argparse.Namespace) -> float:
+    """The Tello sweep (see the module docstring); returns the highest matching speed."""
+    hosts = itertools.count(100)
+    speeds = [float(t) for t in args.tello_speedups.split(",")]
+    base = {d: tello_flight(*d, 1.0, f"127.0.0.{next(hosts)}") for d in TELLO_DELIVERIES}
+    for d, b in base.items():
+        print(f"1x {d[0]}->{d[1]}: delivered {b['delivered']}, path {'-'.join(b['path'])}, "
+              f"SoC {b['soc']:.2f}, lag max {b['link_lag'].get('max_s', 0):.2f} s")
+    print(f"{'speed':>6} {'matched':>8} {'lag mean':>9} {'lag p95':>8} {'lag max':>8}  misses")
+    best = 1.0
+    for k in speeds:
+        matched, total, lags, misses = 0, 0, [], []
+        for _ in range(args.tello_reps):
+            for d, b in base.items():
+                f = tello_flight(*d, k, f"127.0.0.{next(hosts)}")
+                total += 1
+                same = (f["delivered"] == b["delivered"] and f["path"] == b["path"]
+                        and [s["node"] for s in f["stops"]] == [s["node"] for s in b["stops"]]
+                        and abs(f["soc"] - b["soc"]) <= 0.01 + 1e-9)
+                matched += same
+                lags.append(f["link_lag"])
+                if not same:
+                    misses.append(f"{d[0]}->{d[1]}: {f['outcome']} {'-'.join(f['path'])} "
+                                  f"SoC {f['soc']:.2f}")
+        mean = sum(x.get("mean_s", 0.0) for x in lags) / max(len(lags), 1)
+        p95 = max(x.get("p95_s", 0.0) for x in lags)
+        mx = max(x.get("max_s", 0.0) for x in lags)
+        print(f"{k:>5g}x {matched:>4}/{total:<3} {mean:8.2f}s {p95:7.2f}s {mx:7.2f}s  "
+              f"{'; '.join(misses)}")
+        if matched < total:
+            break  # speeds are asked in increasing order: the limit is the last full match
+        best = k
+    print(f"highest speedup at which every Tello flight matched 1x: {best:g}")
+    return best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speedups", default="20,200,max",
@@ -180,6 +260,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--per-bucket", type=int, default=2)
     ap.add_argument("--headwind", type=float, default=1.0)
+    ap.add_argument("--tello", action="store_true",
+                    help="measure the Tello emulator's speedup limit instead")
+    ap.add_argument("--tello-speedups", default="10,20,30,40,50")
+    ap.add_argument("--tello-reps", type=int, default=3)
     ap.add_argument("--phases", action="store_true",
                     help="planned against flown SoC per leg and stop instead")
     ap.add_argument("--speedup", type=float, default=25.0,
@@ -191,6 +275,9 @@ def main() -> None:
     ap.add_argument("--wall-clock", action="store_true",
                     help="fly on the ordinary event loop (real time at --speedup)")
     args = ap.parse_args()
+    if args.tello:
+        tello_limit(args)
+        return
     city = load_map("sydney-cbd")
     profile = load_profile(city.drone or DEFAULT_PROFILE)
     graph = build_network(city, width_m=profile.width_m, max_range_m=city.max_range_m)

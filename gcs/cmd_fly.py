@@ -269,6 +269,13 @@ async def _fly_async(
                                   reserve_margin=args.reserve_margin),
         )
         runner.subscribe(log_writer(log))
+        lag = None
+        if args.vehicle.startswith("tello:"):  # a state stream: how far behind the vehicle
+            from gcs.simtime import LinkLag
+
+            lag = LinkLag(args.speedup)
+            runner.subscribe(lambda _ev: lag.sample(
+                vehicle.telemetry.heartbeat_age_s if vehicle.telemetry else math.inf))
         display = _Display(plan, quiet=args.json)
         runner.subscribe(display.on_event)
         loop = asyncio.get_running_loop()
@@ -285,6 +292,8 @@ async def _fly_async(
         finally:
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.remove_signal_handler(signal.SIGINT)
+        if lag is not None:
+            log.write(lag.to_json())
         log.write({"kind": "summary", **summary_json(res, log.path)})
         return res
     finally:

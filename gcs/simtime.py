@@ -210,3 +210,31 @@ def run_virtual(coro: Coroutine[Any, Any, T], speedup: float | None = None) -> T
     """Run ``coro`` to completion on a fresh ``VirtualTimeLoop`` at ``speedup`` (None: max)."""
     with asyncio.Runner(loop_factory=lambda: VirtualTimeLoop(speedup)) as runner:
         return runner.run(coro)
+
+
+class LinkLag:
+    """How far vehicle time runs ahead of what a link has seen, in vehicle seconds.
+
+    A simulator over sockets (the Tello emulator) runs its own clock, ``speedup`` times the wall
+    clock; the link learns of it from state packets. A packet ``age`` wall seconds old shows
+    the vehicle as it was ``age * speedup`` vehicle seconds ago: that is the lag sampled here
+    (from ``Telemetry.heartbeat_age_s``, the state packet's age) at every runner event."""
+
+    def __init__(self, speedup: float) -> None:
+        self.speedup = speedup
+        self.samples: list[float] = []
+
+    def sample(self, heartbeat_age_s: float) -> None:
+        """Record one lag sample from a state packet's wall age."""
+        if math.isfinite(heartbeat_age_s):
+            self.samples.append(heartbeat_age_s * self.speedup)
+
+    def to_json(self) -> dict[str, Any]:
+        """The flight-log record ``link_lag``: mean, 95th percentile and largest lag."""
+        v = sorted(self.samples)
+        if not v:
+            return {"kind": "link_lag", "speedup": self.speedup, "samples": 0}
+        return {"kind": "link_lag", "speedup": self.speedup, "samples": len(v),
+                "mean_s": round(sum(v) / len(v), 3),
+                "p95_s": round(v[min(int(0.95 * len(v)), len(v) - 1)], 3),
+                "max_s": round(v[-1], 3)}
