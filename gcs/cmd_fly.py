@@ -188,6 +188,15 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         msg = (f"--speedup max needs the in-process vehicle (--vehicle sim); {args.vehicle} "
                "runs in real time: give a number")
         raise UsageError(msg)
+    if args.vehicle.startswith("tello:"):
+        from links.tellosim import MAX_SPEEDUP
+
+        if args.speedup > MAX_SPEEDUP:
+            from gcs.cli import UsageError
+
+            msg = (f"--speedup {args.speedup:g}: a flight on the Tello emulator matches the 1x "
+                   f"flight only up to {MAX_SPEEDUP:g}x")
+            raise UsageError(msg)
     log_path = flights_dir() / f"{new_flight_id(request.source, request.destination)}.jsonl"
     tlog = log_path.with_suffix(".tlog") if args.vehicle.startswith("mavlink:") else None
     # The in-process vehicle runs on the loop's clock, which is vehicle time (gcs.simtime):

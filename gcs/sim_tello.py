@@ -45,7 +45,8 @@ def register(group: Any, common: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=None, metavar="PORT",
                    help="command port (default 18889: djitellopy itself holds 8889)")
     p.add_argument("--speedup", type=float, default=1.0, metavar="K",
-                   help="run K times faster than real time")
+                   help="run K times faster than real time (at most 30: above it a "
+                        "delivery no longer matches the 1x flight)")
     p.add_argument("--start-pad", type=int, default=1, metavar="N",
                    help="mission pad the drone stands on at start (default 1)")
     p.add_argument("--cm-per-m", type=float, default=100.0, metavar="S",
@@ -62,12 +63,16 @@ def _cmd_sim_tello(args: argparse.Namespace) -> int:
     import sys
 
     from gcs.cli import UsageError
-    from links.tellosim import DEFAULT_PORT, TelloEmulator
+    from links.tellosim import DEFAULT_PORT, MAX_SPEEDUP, TelloEmulator
     from maps.load import load_map
     from planners.energy import load_profile
 
     if not args.speedup > 0:
         msg = f"--speedup must be > 0, got {args.speedup}"
+        raise UsageError(msg)
+    if args.speedup > MAX_SPEEDUP:
+        msg = (f"--speedup {args.speedup:g}: the Tello emulator matches a 1x flight only up to "
+               f"{MAX_SPEEDUP:g}x (its clock runs over UDP, apart from the runner's)")
         raise UsageError(msg)
     if not args.cm_per_m > 0:
         msg = f"--cm-per-m must be > 0, got {args.cm_per_m}"

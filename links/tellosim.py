@@ -43,6 +43,11 @@ from planners.energy import PROFILES, DroneProfile, drain_rate
 DEFAULT_HOST = "127.0.0.2"
 DEFAULT_PORT = 18889  # not 8889: djitellopy's wildcard bind owns that port (module docstring)
 STATE_PORT = 8890
+# The emulator runs its own clock over real UDP, which the runner's cannot share: above this
+# speedup a test-bed delivery no longer reliably matches the same flight at 1x (stops, SoC
+# within 0.01); the link then sees the drone's state more than a vehicle second late.
+# Set from ``bench/fly.py --tello``, which measures it.
+MAX_SPEEDUP = 30.0
 TAKEOFF_CM = 80.0  # a Tello hovers about 80 cm up after ``takeoff``
 CLIMB_CMPS = 50.0  # take-off and landing vertical speed
 YAW_DPS = 90.0  # rotation rate of cw/ccw

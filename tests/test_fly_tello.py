@@ -83,6 +83,20 @@ def _socs(records: list[dict[str, Any]]) -> list[float]:
     return out
 
 
+def test_fly_refuses_a_speedup_above_the_tello_emulators_limit(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+) -> None:
+    from links.tellosim import MAX_SPEEDUP
+
+    monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))
+    code = main(["fly", "--map", "testbed", "--drone", "tello-edu", "--from", "A", "--to", "H",
+                 "--vehicle", "tello:127.0.0.59:18889", "--speedup", f"{2 * MAX_SPEEDUP:g}"])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{MAX_SPEEDUP:g}x" in err[0] and "--speedup" in err[0]
+    assert not (tmp_path / "flights").exists()
+
+
 def test_fly_delivers_over_the_test_bed_on_the_tello_emulator(
     testbed: CityMap, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
@@ -131,7 +145,11 @@ def test_fly_delivers_over_the_test_bed_on_the_tello_emulator(
     assert legs == list(itertools.pairwise(planned["path"]))
     assert [r["node"] for r in records if r["kind"] == "delivered"] == [dst]
     assert records[-1]["delivered"] is True and records[-1]["path"] == out["path"]
-    assert out["events"] >= sum(k not in ("start", "summary") for k in kinds)
+    assert out["events"] >= sum(k not in ("start", "summary", "link_lag") for k in kinds)
+    # How far the emulator's time ran ahead of the state packets the link had (vehicle s).
+    lag = next(r for r in records if r["kind"] == "link_lag")
+    assert lag["speedup"] == SPEEDUP and lag["samples"] > 10
+    assert 0.0 <= lag["mean_s"] <= lag["p95_s"] <= lag["max_s"] < 10.0
 
     # ``skyway logs show ID`` prints it (rich: wide enough for the header on one line).
     monkeypatch.setenv("COLUMNS", "200")

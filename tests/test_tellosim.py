@@ -237,6 +237,18 @@ def test_idle_auto_land_after_15_s_without_a_command() -> None:
         assert 15.0 + 1.6 - 0.2 <= landed - kept <= 15.0 + 1.6 + 0.5
 
 
+def test_cli_refuses_a_speedup_above_the_limit_in_one_line() -> None:
+    from links.tellosim import MAX_SPEEDUP
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcs", "sim", "tello", "--host", "127.0.0.39", "--speedup",
+         f"{MAX_SPEEDUP + 1:g}"], capture_output=True, text=True, timeout=30,
+    )
+    assert proc.returncode == 2 and proc.stdout == ""
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1 and f"{MAX_SPEEDUP:g}x" in err[0] and "--speedup" in err[0]
+
+
 def test_cli_prints_the_url_first_and_serves() -> None:
     host = f"127.0.0.{next(_hosts)}"
     proc = subprocess.Popen(
