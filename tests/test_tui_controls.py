@@ -486,7 +486,8 @@ def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
             replans = [line for line in app.event_log.lines_text
                        if line.startswith(f"replanned at {plan.path[1]} (pad {first} busy")]
             assert replans, "\n".join(app.event_log.lines_text)
-            assert first not in [s.node for s in result.stops]
+            assert first not in [s.node for s in result.stops], "\n".join(
+                app.event_log.lines_text)
             table = app.query_one("#plan-rows", DataTable)
             rows = [table.get_row_at(i)[1] for i in range(table.row_count)]
             assert first not in rows and rows[0] == plan.path[1] and rows[-1] == dst
