@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import pytest
 
@@ -120,17 +121,18 @@ def test_free_pad_near_prefers_a_charger_then_the_destination_side() -> None:
         "plain": (0, 60, 0, Pad(charger=False)), "charger": (0, -60, 0, Pad(charger=True)),
         "far": (5000, 0, 0), "D": (0, 400, 0),
     }, [("N", "busy"), ("N", "plain"), ("N", "charger"), ("N", "far")])
-    kw = {"profile": PROFILE, "reserve": PROFILE.reserve, "payload_kg": 0.0,
-          "destination": "D", "t": 10.0}
-    assert free_pad_near(g, "N", soc=0.9, **kw) == "charger"
+    near = functools.partial(free_pad_near, g, "N", profile=PROFILE, reserve=PROFILE.reserve,
+                             payload_kg=0.0, destination="D", t=10.0)
+    assert near(soc=0.9) == "charger"
     g.nodes["charger"]["pad"] = Pad(charger=False)
-    assert free_pad_near(g, "N", soc=0.9, **kw) == "plain"  # the nearer to D
-    assert free_pad_near(g, "N", soc=PROFILE.reserve, **kw) is None
+    assert near(soc=0.9) == "plain"  # the nearer to D
+    assert near(soc=PROFILE.reserve) is None
 
 
 def test_abort_lands_at_the_nearest_reachable_target() -> None:
     targets = [("A", (0.0, 0.0, 2.0)), ("B", (100.0, 0.0, 2.0))]
     at = (70.0, 0.0, 2.0)
-    kw = {"profile": PROFILE, "reserve": PROFILE.reserve, "payload_kg": 0.0}
-    assert abort_landing(targets, at, soc=0.9, **kw) == ("B", True)
-    assert abort_landing(targets, at, soc=PROFILE.reserve, **kw) == ("B", False)
+    land = functools.partial(abort_landing, targets, at, profile=PROFILE,
+                             reserve=PROFILE.reserve, payload_kg=0.0)
+    assert land(soc=0.9) == ("B", True)
+    assert land(soc=PROFILE.reserve) == ("B", False)
