@@ -502,3 +502,46 @@ def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
             assert busy_windows(graph, first) == ()
 
     asyncio.run(run())
+
+
+def test_the_speed_changes_mid_flight_by_key_and_by_command(
+    sydney: tuple[Any, Any, Any],
+) -> None:
+    """``]`` doubles the simulated vehicle's playback speed, ``[`` halves it, ``speed K`` sets
+    it, mid-flight: the sim's clock runs on from where it is at the new rate, the telemetry
+    panel shows it, and the delivery still lands. ``speed max`` and ``speed 0`` are refused."""
+    from gcs.tui.telemetry import TelemetryPanel
+    from links.simclock import LoopClock
+
+    async def run() -> None:
+        app = _app(sydney, vehicles=("sim",), source="world-tower",
+                   destination="international-tower-2", planner="mixed", speedup=10.0)
+        async with app.run_test(size=SIZE) as pilot:
+            slot = next(iter(app.slots.values()))
+            await _until(pilot, lambda: slot.state == LinkState.CONNECTED)
+            clock = slot.vehicle.clock  # type: ignore[union-attr]
+            assert isinstance(clock, LoopClock) and clock.speedup == 10.0
+            app.action_plan()
+            await _until(pilot, lambda: app.plan is not None)
+            app.action_fly()
+            await _until(pilot, lambda: app.runner is not None)
+            await _until(pilot, lambda: slot.telemetry is not None and slot.telemetry.armed)
+            app.query_one(MapView).focus()
+            await pilot.press("right_square_bracket")
+            assert clock.speedup == 20.0 and app.speedup == 20.0
+            assert app.query_one(TelemetryPanel).speedup == 20.0
+            t0 = clock.now()
+            await pilot.press("left_square_bracket")
+            assert clock.speedup == 10.0
+            assert clock.now() >= t0  # the clock runs on, it does not jump back
+            await _command(pilot, "speed 200")
+            assert clock.speedup == 200.0 and "speed 200x (sim)" in app.event_log.lines_text
+            for bad in ("speed max", "speed 0", "speed fast"):
+                await _command(pilot, bad)
+                assert clock.speedup == 200.0
+                assert any(line.startswith("command: speed") for line in
+                           app.event_log.lines_text[-1:]), app.event_log.lines_text[-3:]
+            await _until(pilot, lambda: app.runner is None, 60)
+            assert app.result is not None and app.result.delivered, app.result
+
+    asyncio.run(run())

@@ -103,9 +103,18 @@ def test_mavproxy_words_parse_to_vehicle_commands(line: str, expected: VehicleCo
     assert parse_command(line) == expected
 
 
+def test_speed_parses_to_a_speed_command() -> None:
+    from gcs.tui.commandbar import SpeedCommand
+
+    assert parse_command("speed 50") == SpeedCommand(50.0, "speed 50")
+    assert parse_command("Speed 2.5") == SpeedCommand(2.5, "speed 2.5")
+
+
 @pytest.mark.parametrize(("line", "needle"), [
     ("takeoff", "height"), ("takeoff -3", "> 0"), ("takeoff ten", "not a number"),
     ("mode acro", "expected one of"), ("fly away", "unknown command"), ("", "empty"),
+    ("speed", "speed K"), ("speed 0", "number > 0"), ("speed max", "real time"),
+    ("speed quick", "not a number"), ("speed inf", "number > 0"),
 ])
 def test_bad_commands_say_what_is_wrong(line: str, needle: str) -> None:
     with pytest.raises(CommandError, match=needle):

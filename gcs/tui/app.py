@@ -31,6 +31,7 @@ from gcs.tui.commandbar import (
     CommandBar,
     CommandError,
     PadCommand,
+    SpeedCommand,
     VehicleCommand,
     parse_command,
 )
@@ -43,11 +44,13 @@ from gcs.tui.plantable import CompareTable, PlanTable, clock
 from gcs.tui.scene import Scene
 from gcs.tui.telemetry import TelemetryPanel
 from links import BadVehicleUrl, LinkError
+from links.simclock import LoopClock
 from maps import CityMap, Pad
 from planners import DroneProfile, Infeasible, Plan, PlanResult, Request, RequestError
 
 LINK_STALE_S = 2.0  # no fresh telemetry (or heartbeat) for this long shows the link as lost
 AT_SOURCE_M = 5.0  # the vehicle must stand this close to the source to fly a plan
+MIN_SPEEDUP, MAX_SPEEDUP = 0.25, 500.0  # the speed control's range (times real time)
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,6 +133,8 @@ class SkywayApp(App[None]):
         Binding("v", "vehicles", "Vehicles"),
         Binding("m", "focus_map", "Map"),
         Binding("d", "delivery", "Delivery", show=False),
+        Binding("right_square_bracket", "speed(2.0)", "Faster", key_display="]", show=False),
+        Binding("left_square_bracket", "speed(0.5)", "Slower", key_display="[", show=False),
         Binding("colon", "command_bar", "Command", key_display=":"),
         Binding("question_mark,f1", "help", "Help", key_display="?"),
         Binding("ctrl+q", "quit", "Quit"),
@@ -161,6 +166,7 @@ class SkywayApp(App[None]):
         self.planner_name: str = ""
         self.result: Any = None  # the last MissionResult
         self.runner: Any = None  # the MissionRunner in flight
+        self.speedup = setup.speedup  # the in-process simulated vehicles' playback speed
         self.flight_log: Path | None = None  # the last mission's JSON Lines log
         self._planners: dict[tuple[str, float], Any] = {}
         self._planner_lock = threading.Lock()
@@ -418,8 +424,9 @@ class SkywayApp(App[None]):
         from links import open_vehicle
 
         source = self.names.get(self.query_one("#source", Input).value.strip())
+        sim = slot.url == "sim" or slot.url.startswith("sim:")
         opts = vehicle_options(self.graph, self.profile, start=source,
-                               speedup=self.setup.speedup)
+                               speedup=self.speedup if sim else self.setup.speedup)
         try:
             vehicle = open_vehicle(slot.url, opts)
             slot.vehicle = vehicle
@@ -455,6 +462,8 @@ class SkywayApp(App[None]):
     def _show_telemetry(self, slot: VehicleSlot) -> None:
         panel = self.query_one(TelemetryPanel)
         panel.vehicle, panel.link_state = slot.url, slot.state.value
+        sim = isinstance(getattr(slot.vehicle, "clock", None), LoopClock)
+        panel.speedup = self.speedup if sim else self.setup.speedup
         panel.telemetry = slot.telemetry
         t = slot.telemetry
         if t is not None:
@@ -634,8 +643,31 @@ class SkywayApp(App[None]):
             return
         if isinstance(command, PadCommand):
             self.run_pad_command(command)
+        elif isinstance(command, SpeedCommand):
+            self.set_speed(command.speedup)
         else:
             self.run_vehicle_command(command)
+
+    # ------------------------------------------------------------------------------- speed
+    def action_speed(self, factor: float) -> None:
+        """``]`` / ``[``: play the simulated vehicles twice / half as fast."""
+        self.set_speed(self.speedup * factor)
+
+    def set_speed(self, speedup: float) -> None:
+        """Play the in-process simulated vehicles at ``speedup`` times real time from now on,
+        also mid-flight: their clock runs on from where it is at the new rate. Vehicles over
+        sockets (MAVLink, Tello) keep the speed their simulator was started with."""
+        speedup = min(max(speedup, MIN_SPEEDUP), MAX_SPEEDUP)
+        self.speedup = speedup
+        changed = []
+        for slot in self.slots.values():
+            clock = getattr(slot.vehicle, "clock", None)
+            if isinstance(clock, LoopClock):
+                clock.set_speedup(speedup)
+                changed.append(slot.url)
+        self.query_one(TelemetryPanel).speedup = speedup
+        where = ", ".join(changed) if changed else "no simulated vehicle yet"
+        self.log_event(f"speed {speedup:g}x ({where})")
 
     # ------------------------------------------------------------------------------- pads
     def _idle_now(self) -> float:

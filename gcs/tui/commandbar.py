@@ -1,7 +1,8 @@
 """The command bar: MAVProxy's words (``mode guided``, ``arm throttle``, ``takeoff 10``, ``land``,
-``rtl``) parsed into vehicle commands that the app sends through the Vehicle interface, and the
+``rtl``) parsed into vehicle commands that the app sends through the Vehicle interface, the
 ground station's own map words (``pad busy NODE [SECONDS]``, ``pad free NODE``) parsed into pad
-commands that change the network the plans and the flying mission use."""
+commands that change the network the plans and the flying mission use, and ``speed K`` (the
+simulated vehicles' playback speed, also mid-flight)."""
 
 from __future__ import annotations
 
@@ -43,12 +44,23 @@ class PadCommand:
     text: str = ""
 
 
+@dataclass(frozen=True, slots=True)
+class SpeedCommand:
+    """Play the simulated vehicles at ``speedup`` times real time from now on."""
+
+    speedup: float
+    text: str = ""
+
+
+SPEED_USAGE = "expected 'speed K' with K a number > 0 (times real time), e.g. 'speed 50'"
+
+
 # MAVProxy mode names and what the Vehicle interface does for them. GUIDED, LOITER and BRAKE all
 # hold position under ground-station control; LAND and RTL are their own commands.
 MODES = {"guided": "hold", "loiter": "hold", "brake": "hold", "poshold": "hold", "land": "land",
          "rtl": "return_home"}
 WORDS = ["mode guided", "mode loiter", "mode brake", "mode land", "mode rtl", "arm throttle",
-         "disarm", "takeoff 10", "land", "rtl", "goto ", "hold", "pad busy ", "pad free "]
+         "disarm", "takeoff 10", "land", "rtl", "goto ", "hold", "pad busy ", "pad free ", "speed "]
 PAD_USAGE = "expected 'pad busy NODE [SECONDS]' or 'pad free NODE'"
 
 
@@ -110,7 +122,7 @@ def _parse_pad(words: list[str], names: Mapping[str, str] | None) -> PadCommand:
 
 def parse_command(
     line: str, *, names: Mapping[str, str] | None = None,
-) -> VehicleCommand | PadCommand:
+) -> VehicleCommand | PadCommand | SpeedCommand:
     """Parse one command-bar line; raises CommandError with a one-line reason.
 
     ``names`` maps every typed form of a node (id, building name) to its id, as the form's
@@ -124,6 +136,19 @@ def parse_command(
     text = " ".join(words)
     if verb == "pad":
         return _parse_pad(raw[1:], names)
+    if verb == "speed":
+        if len(rest) != 1:
+            msg = f"speed: {SPEED_USAGE}"
+            raise CommandError(msg)
+        if rest[0] == "max":
+            msg = ("speed max: the ground station plays in real time for you to watch; give "
+                   "a number (skyway fly --vehicle sim flies as fast as the CPU goes)")
+            raise CommandError(msg)
+        k = _number(rest[0], "speed")
+        if not (k > 0 and math.isfinite(k)):
+            msg = f"speed: {SPEED_USAGE}"
+            raise CommandError(msg)
+        return SpeedCommand(k, text)
     if verb == "mode":
         if len(rest) != 1 or rest[0] not in MODES:
             msg = f"mode: expected one of {', '.join(MODES)}"
@@ -153,7 +178,7 @@ def parse_command(
             raise CommandError(msg)
         return VehicleCommand("goto", tuple(_number(w, "goto") for w in rest), text)
     msg = (f"unknown command {text!r}; try: mode, arm throttle, disarm, takeoff N, land, rtl, "
-           "goto, pad busy NODE, pad free NODE")
+           "goto, pad busy NODE, pad free NODE, speed K")
     raise CommandError(msg)
 
 

@@ -11,13 +11,15 @@ from gcs.tui.plantable import clock
 from links import Telemetry
 
 
-def link_text(t: Telemetry | None, state: str) -> Text:
-    """Link health: the vehicle slot's state and the heartbeat age."""
+def link_text(t: Telemetry | None, state: str, speedup: float = 1.0) -> Text:
+    """Link health: the vehicle slot's state, the heartbeat age, and (a simulator played
+    faster than real time) how far vehicle time runs ahead of it: the lag in vehicle seconds."""
     if t is None:
         return Text(state or "no vehicle", style="dim")
+    lag = f"  lag {t.heartbeat_age_s * speedup:.1f} s" if speedup != 1.0 else ""
     if not t.link_ok or state == "link lost":
-        return Text(f"LOST  hb {t.heartbeat_age_s:.1f} s", style="bold red")
-    return Text(f"ok  hb {t.heartbeat_age_s:.1f} s", style="green")
+        return Text(f"LOST  hb {t.heartbeat_age_s:.1f} s{lag}", style="bold red")
+    return Text(f"ok  hb {t.heartbeat_age_s:.1f} s{lag}", style="green")
 
 
 class TelemetryPanel(Static):
@@ -28,6 +30,7 @@ class TelemetryPanel(Static):
     vehicle: reactive[str] = reactive("")
     leg: reactive[str] = reactive("")
     eta_s: reactive[float | None] = reactive(None)
+    speedup: reactive[float] = reactive(1.0)
 
     def render(self) -> Table:
         t = self.telemetry
@@ -35,7 +38,8 @@ class TelemetryPanel(Static):
         grid.add_column(style="dim", no_wrap=True)
         grid.add_column(no_wrap=True)
         grid.add_row("vehicle", self.vehicle or "-")
-        grid.add_row("link", link_text(t, self.link_state))
+        grid.add_row("link", link_text(t, self.link_state, self.speedup))
+        grid.add_row("speed", f"{self.speedup:g}x  ([ ] to change)")
         if t is None:
             grid.add_row("state", self.link_state or "-")
         else:
