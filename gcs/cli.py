@@ -1,26 +1,37 @@
 """The ``skyway`` command line: one parser, with each command family in its own module.
 
-Every command takes ``--map``, ``--drone`` and ``--json`` (design.md section 4). Bad input exits
-2 with one line naming the culprit; an infeasible request exits 3.
+Every command takes ``--map``, ``--drone`` and ``--json`` (docs/cli.md). Bad input exits 2 with
+one line naming the culprit; an infeasible request exits 3. The pieces the command modules share
+with this one (exit codes, ``UsageError``, argparse types) live in ``gcs.cliutil``.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import math
 import os
 import sys
 from collections.abc import Sequence
 
+from gcs.cliutil import (
+    EXIT_ABORTED,
+    EXIT_BAD_INPUT,
+    EXIT_BUG,
+    EXIT_INFEASIBLE,
+    EXIT_OK,
+    UsageError,
+    common_parser,
+    positive_number,
+    speedup_value,
+)
 from links import BadVehicleUrl, LinkError
 from maps import MapError
 from planners import ProfileError, RequestError
 
-EXIT_OK = 0
-EXIT_BAD_INPUT = 2
-EXIT_INFEASIBLE = 3
-EXIT_ABORTED = 4
+# Re-exported for older importers; the command modules import them from gcs.cliutil.
+__all__ = ["EXIT_ABORTED", "EXIT_BAD_INPUT", "EXIT_BUG", "EXIT_INFEASIBLE", "EXIT_OK",
+           "UsageError", "build_parser", "common_parser", "main", "positive_number",
+           "speedup_value"]
 
 # Each module defines ``register(subparsers, common)``; handlers import heavy libraries lazily so
 # that ``skyway --help`` stays fast.
@@ -31,45 +42,6 @@ COMMAND_MODULES = (
 USER_ERRORS: tuple[type[BaseException], ...] = (
     MapError, ProfileError, RequestError, BadVehicleUrl, LinkError,
 )
-
-
-class UsageError(ValueError):
-    """A command-line value is wrong; the message names the option."""
-
-
-def positive_number(text: str) -> float:
-    """An argparse type: a finite number > 0 (speedups, timeouts, factors)."""
-    try:
-        value = float(text)
-    except ValueError:
-        msg = f"not a number: {text!r}"
-        raise argparse.ArgumentTypeError(msg) from None
-    if not (value > 0 and math.isfinite(value)):
-        msg = f"must be a number > 0, got {text}"
-        raise argparse.ArgumentTypeError(msg)
-    return value
-
-
-def speedup_value(text: str) -> float:
-    """An argparse type: ``--speedup``, a finite number > 0, or ``max`` (``math.inf``)."""
-    from gcs.simtime import parse_speedup
-
-    try:
-        value = parse_speedup(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return math.inf if value is None else value
-
-
-def common_parser() -> argparse.ArgumentParser:
-    """The options every command takes."""
-    p = argparse.ArgumentParser(add_help=False)
-    p.add_argument("--map", default="sydney-cbd", metavar="NAME|PATH",
-                   help="bundled map name (sydney-cbd, testbed) or a GeoJSON/OSM file")
-    p.add_argument("--drone", default=None, metavar="NAME|PATH",
-                   help="drone profile name or a JSON/TOML profile file")
-    p.add_argument("--json", action="store_true", help="machine-readable output on stdout")
-    return p
 
 
 class _Parser(argparse.ArgumentParser):

@@ -34,7 +34,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 def _names(text: str | None) -> list[str]:
     """The back-ends named by ``--planners``; a usage error names an unknown one."""
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from planners.registry import backends
 
     known = [b.name for b in backends()]
@@ -56,7 +56,7 @@ def _names(text: str | None) -> list[str]:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     """Run the comparison and print the table or JSON."""
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
 
     names = _names(args.planners)
     if args.requests < 1:

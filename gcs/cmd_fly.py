@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gcs.cli import positive_number, speedup_value
+from gcs.cliutil import EXIT_ABORTED, EXIT_INFEASIBLE, EXIT_OK, positive_number, speedup_value
 from planners.registry import default_planner
 
 if TYPE_CHECKING:
@@ -23,11 +23,6 @@ if TYPE_CHECKING:
     from gcs.runner import Event, MissionResult, MissionRunner
     from planners.energy import DroneProfile
     from planners.plan import Plan, Request
-
-EXIT_OK = 0
-EXIT_BAD_INPUT = 2
-EXIT_INFEASIBLE = 3
-EXIT_ABORTED = 4
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -104,7 +99,7 @@ def _network(args: argparse.Namespace) -> tuple[Any, Any, DroneProfile]:
 
 def _plan(args: argparse.Namespace, graph: Any, profile: DroneProfile) -> tuple[str, Request, Any]:
     """Check the request against the network and plan it."""
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from planners.plan import Request
     from planners.registry import make_planner
 
@@ -183,7 +178,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     if args.speedup is None:
         args.speedup = math.inf if simulated else 1.0
     elif math.isinf(args.speedup) and not simulated:
-        from gcs.cli import UsageError
+        from gcs.cliutil import UsageError
 
         msg = (f"--speedup max needs the in-process vehicle (--vehicle sim); {args.vehicle} "
                "runs in real time: give a number")
@@ -192,7 +187,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         from links.tellosim import MAX_SPEEDUP
 
         if args.speedup > MAX_SPEEDUP:
-            from gcs.cli import UsageError
+            from gcs.cliutil import UsageError
 
             msg = (f"--speedup {args.speedup:g}: a flight on the Tello emulator matches the 1x "
                    f"flight only up to {MAX_SPEEDUP:g}x")
@@ -294,7 +289,7 @@ async def _fly_async(
             with display:
                 res = await runner.run()
         except MissionError as exc:
-            from gcs.cli import UsageError
+            from gcs.cliutil import UsageError
 
             log.write({"kind": "aborted", "reason": str(exc), "cause": "plan"})
             raise UsageError(str(exc)) from None
@@ -456,7 +451,7 @@ def _f(v: float | None, spec: str = ".1f") -> str:
 def _cmd_logs_show(args: argparse.Namespace) -> int:
     import json
 
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from gcs.flightlog import FlightLogError, find_log, read_log, summarize
 
     try:
@@ -522,7 +517,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     try:
         args.out.write_text(text, encoding="utf-8")
     except OSError as exc:
-        from gcs.cli import UsageError
+        from gcs.cliutil import UsageError
 
         raise UsageError(f"--out: cannot write {args.out} ({exc.strerror})") from None
     if args.json:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from gcs.cli import positive_number
+from gcs.cliutil import positive_number
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -33,7 +33,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 def cmd_gcs(args: argparse.Namespace) -> int:
     """Load the map, build the network and run the ground station until the user quits."""
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from gcs.cmd_map import network_from_args
     from gcs.tui.app import GcsSetup, SkywayApp
     from gcs.tui.demo import demo_pair

@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 
 
 def _usage(msg: str) -> Exception:
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
 
     return UsageError(msg)
 

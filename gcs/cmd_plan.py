@@ -19,8 +19,7 @@ import json
 import sys
 from typing import Any
 
-EXIT_BUG = 1
-EXIT_INFEASIBLE = 3
+from gcs.cliutil import EXIT_BUG, EXIT_INFEASIBLE
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -71,7 +70,7 @@ def cmd_planners(args: argparse.Namespace) -> int:
 
 def cmd_plan(args: argparse.Namespace) -> int:
     """Plan one request or a batch; see the module docstring for the exit codes."""
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
 
     if args.batch is not None:
         if args.source or args.destination:
@@ -122,7 +121,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 def _read_batch(path: str) -> list[tuple[int, Any]]:
     """The batch file's requests as (line number, request); a bad line names its number."""
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from planners.plan import Request
 
     try:

@@ -13,7 +13,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p = sub.add_parser("sim", help="run a loopback vehicle simulator until interrupted")
     group = p.add_subparsers(dest="simulator", metavar="SIMULATOR", parser_class=type(p))
     group.required = True
-    from gcs.cli import common_parser
+    from gcs.cliutil import common_parser
 
     # A fresh parent each: argparse shares a parent's actions, so one simulator's
     # ``set_defaults(map=...)`` would otherwise change the other's default.

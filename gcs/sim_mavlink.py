@@ -43,7 +43,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 
 def _home(text: str) -> tuple[float, float, float]:
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
 
     parts = text.split(",")
     try:
@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     """Start the simulator and serve until Ctrl-C."""
     from pathlib import Path
 
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from links import Origin, PadSpec
     from links.kinematics import LocalFrame
     from links.mavproto import parse_endpoint, signing_key_from

@@ -62,7 +62,7 @@ def register(group: Any, common: argparse.ArgumentParser) -> None:
 def _cmd_sim_tello(args: argparse.Namespace) -> int:
     import sys
 
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from links.tellosim import DEFAULT_PORT, MAX_SPEEDUP, TelloEmulator
     from maps.load import load_map
     from planners.energy import load_profile

@@ -20,3 +20,26 @@ def test_unknown_command_exits_2_with_one_line(capsys: pytest.CaptureFixture[str
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nosuch" in err[0]
+
+
+def test_the_command_modules_do_not_import_the_cli_that_loads_them() -> None:
+    """gcs.cli loads gcs.cmd_* by name; they take what they share from gcs.cliutil, so that
+    there is no import circle (and the exit codes are defined once)."""
+    import ast
+    from pathlib import Path
+
+    import gcs.cli
+    import gcs.cliutil
+
+    gcs_dir = Path(gcs.cli.__file__).parent
+    for path in sorted(gcs_dir.glob("*.py")):
+        if path.name in ("cli.py", "__main__.py", "__init__.py"):
+            continue
+        tree = ast.parse(path.read_text())
+        imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        assert "gcs.cli" not in imported, path.name
+        text = path.read_text()
+        assert ("EXIT_OK = " not in text and "EXIT_INFEASIBLE = " not in text) or \
+            path.name == "cliutil.py", path.name
+    assert (gcs.cli.EXIT_ABORTED, gcs.cli.EXIT_BAD_INPUT) == (gcs.cliutil.EXIT_ABORTED, 2)
