@@ -17,7 +17,7 @@ from textual.widgets import DataTable, Input, Static
 
 from gcs.cli import main
 from gcs.cmd_map import network_from_args
-from gcs.tui.app import GcsSetup, SkywayApp, busy_windows
+from gcs.tui.app import GcsSetup, SkywayApp
 from gcs.tui.commandbar import (
     DEFAULT_BUSY_S,
     CommandError,
@@ -29,6 +29,7 @@ from gcs.tui.commandbar import (
 from gcs.tui.fleet import LinkState
 from gcs.tui.help import HelpScreen
 from gcs.tui.mapview import BUSY_GLYPH, FG, FG_BUSY, MapView
+from gcs.tui.pads import busy_windows
 from planners.plan import Plan, Request
 from planners.registry import backends, make_planner
 from tests.test_tui_app import logged

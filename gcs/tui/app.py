@@ -10,19 +10,17 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import threading
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from textual import on, work
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
-from textual.css.query import NoMatches
 from textual.screen import Screen
 from textual.widgets import Footer, Header, Input, TabbedContent, TabPane
 
@@ -40,16 +38,20 @@ from gcs.tui.fleet import LinkState, VehicleSlot, vehicle_options
 from gcs.tui.form import DeliveryForm, FormError, FormValues
 from gcs.tui.help import HelpScreen
 from gcs.tui.mapview import Drone, MapView
+from gcs.tui.mission import MissionControl, MissionEnded, MissionEvent
+from gcs.tui.pads import PadDispatch
 from gcs.tui.plantable import CompareTable, PlanTable, clock
 from gcs.tui.scene import Scene
 from gcs.tui.telemetry import TelemetryPanel
 from links import BadVehicleUrl, LinkError
 from links.simclock import LoopClock
-from maps import CityMap, Pad
+from maps import CityMap
 from planners import DroneProfile, Infeasible, Plan, PlanResult, Request, RequestError
 
+if TYPE_CHECKING:
+    from gcs.tui.vehicles import VehiclesPanel
+
 LINK_STALE_S = 2.0  # no fresh telemetry (or heartbeat) for this long shows the link as lost
-AT_SOURCE_M = 5.0  # the vehicle must stand this close to the source to fly a plan
 MIN_SPEEDUP, MAX_SPEEDUP = 0.25, 500.0  # the speed control's range (times real time)
 
 
@@ -79,43 +81,6 @@ def node_names(graph: Any) -> dict[str, str]:
     for node in graph.nodes:
         names[str(node)] = str(node)
     return names
-
-
-def with_busy(graph: Any, node: str, window: tuple[float, float]) -> Any:
-    """A copy of ``graph`` on which ``node``'s pad is also busy during ``window``.
-
-    Always a new graph object, never an edit in place: planners cache tables per graph."""
-    out = graph.copy()
-    pad: Pad = out.nodes[node].get("pad") or Pad()
-    out.nodes[node]["pad"] = dataclasses.replace(pad, busy=(*pad.busy, window))
-    return out
-
-
-def without_busy(graph: Any, node: str) -> Any:
-    """A copy of ``graph`` on which ``node``'s pad has no busy window (a new graph object)."""
-    out = graph.copy()
-    pad: Pad = out.nodes[node].get("pad") or Pad()
-    out.nodes[node]["pad"] = dataclasses.replace(pad, busy=())
-    return out
-
-
-def busy_windows(graph: Any, node: str) -> tuple[tuple[float, float], ...]:
-    """``node``'s busy windows on ``graph``."""
-    pad: Pad = graph.nodes[node].get("pad") or Pad()
-    return tuple(pad.busy)
-
-
-def busy_at(graph: Any, nodes: Iterable[str], t: float) -> tuple[str, ...]:
-    """The ``nodes`` whose pad is busy at time ``t`` (sorted)."""
-    return tuple(sorted(n for n in nodes if n in graph
-                        and any(b0 <= t < b1 for b0, b1 in busy_windows(graph, n))))
-
-
-def stops_meeting(plan: Plan, node: str, window: tuple[float, float], *, after: float) -> bool:
-    """Whether ``plan`` lands on ``node`` during ``window``, at a stop not left before ``after``."""
-    t0, t1 = window
-    return any(st.node == node and st.depart_s >= after and st.arrive_s < t1
-               and t0 < st.depart_s for st in plan.stops)
 
 
 class SkywayApp(App[None]):
@@ -173,9 +138,8 @@ class SkywayApp(App[None]):
         self._slot_seq = 0
         self._last_sample: dict[str, float] = {}
         self._next_pick = "source"
-        self._charging_at: str | None = None
-        self._marked: set[str] = set()  # pads the dispatcher marked busy (shown on the map)
-        self._flight_marks: dict[str, float] = {}  # marked mid-flight: node -> end, mission time
+        self.pads = PadDispatch(self)
+        self.missions = MissionControl(self)
         from planners import backends
 
         self.backend_names = [b.name for b in backends()]
@@ -220,7 +184,7 @@ class SkywayApp(App[None]):
         for url in self.setup.vehicles:
             self.connect_vehicle(url)
         self.set_interval(0.25, self._check_links)
-        self.set_interval(0.5, self._sync_busy)
+        self.set_interval(0.5, self.pads.sync)
 
     # ------------------------------------------------------------------------------- helpers
     @property
@@ -406,11 +370,11 @@ class SkywayApp(App[None]):
     def _url_submitted(self) -> None:
         pass  # handled by the panel's Connect message
 
-    def on_vehicles_panel_connect(self, message: Any) -> None:
+    def on_vehicles_panel_connect(self, message: VehiclesPanel.Connect) -> None:
         slot = self.connect_vehicle(message.url)
         self.select_vehicle(slot.key)
 
-    def on_vehicles_panel_selected(self, message: Any) -> None:
+    def on_vehicles_panel_selected(self, message: VehiclesPanel.Selected) -> None:
         self.select_vehicle(message.key)
 
     def _show_slots(self) -> None:
@@ -495,142 +459,22 @@ class SkywayApp(App[None]):
 
     # ------------------------------------------------------------------------------- missions
     def action_fly(self) -> None:
-        """Fly the current plan on the selected vehicle."""
-        slot = self.vehicle_slot
-        if self.plan is None or self.request is None:
-            self.form.show_error("fly: plan a delivery first (p)")
-            return
-        if self.runner is not None:
-            self.form.show_error("fly: a mission is already flying (a aborts it)")
-            return
-        if slot is None or slot.vehicle is None or slot.state != LinkState.CONNECTED:
-            what = "no vehicle" if slot is None else f"{slot.url} is {slot.state.value}"
-            self.form.show_error(f"fly: {what}; connect one in Vehicles (v)")
-            return
-        t = slot.telemetry
-        if t is not None:
-            sx, sy = self.scene.position(self.plan.source)
-            away = ((t.x - sx) ** 2 + (t.y - sy) ** 2) ** 0.5
-            if away > AT_SOURCE_M:
-                near = self.scene.nearest(t.x, t.y)
-                self.form.show_error(f"fly: {slot.url} is {away:.0f} m from the source "
-                                     f"{self.plan.source}; it stands at {near}: plan from there")
-                return
-        self.form.show_error("")
-        self.query_one(BatteryGauge).reset()
-        self._mission_job(slot, self.plan, self.request, self.planner_name)
-
-    @work(exclusive=True, group="mission", exit_on_error=False)
-    async def _mission_job(self, slot: VehicleSlot, plan: Plan, request: Request,
-                           planner: str) -> None:
-        from gcs.cmd_fly import log_writer
-        from gcs.flightlog import FlightLog
-        from gcs.runner import MissionError, MissionRunner
-
-        assert slot.vehicle is not None
-        runner = MissionRunner(slot.vehicle, self.graph, self.profile, plan, request,
-                               planner=planner)
-        runner.subscribe(self._on_mission_event)
-        flight_log = FlightLog.create(request.source, request.destination)
-        flight_log.write({"kind": "start", "source": request.source,
-                          "destination": request.destination, "vehicle": slot.url,
-                          "map": self.setup.city.name, "drone": self.profile.name,
-                          "planner": planner, "plan": plan.to_json(), "via": "gcs"})
-        runner.subscribe(log_writer(flight_log))
-        self.flight_log = flight_log.path
-        self.runner = runner
-        self.log_event(f"fly {plan.source} → {plan.destination} on {slot.url}",
-                       time_s=plan.depart_s, level="good")
-        try:
-            result = await runner.run()
-        except asyncio.CancelledError:
-            self.log_event("mission stopped", level="warn")
-            raise
-        except (MissionError, LinkError) as exc:
-            self.form.show_error(f"fly: {exc}")
-            self.log_event(f"mission failed: {exc}", level="error")
-            return
-        except Exception as exc:
-            self.form.show_error(f"fly: {type(exc).__name__}: {exc}")
-            self.log_event(f"mission failed: {type(exc).__name__}: {exc}", level="error")
-            return
-        finally:
-            end_t = runner.now()
-            self.runner = None
-            flight_log.close()
-            with contextlib.suppress(NoMatches):  # the app may be closing down
-                self._carry_marks(end_t)
-        self.result = result
-        level = "good" if result.delivered else "error"
-        self.log_event(f"mission {result.outcome}: {result.reason or 'done'}; "
-                       f"{len(result.stops)} stop(s), {result.replans} replan(s), "
-                       f"SoC {result.soc * 100:.0f}%; log {flight_log.path.name}",
-                       time_s=runner.now(), level=level)
-        if result.node:
-            self.form.set_node("source", result.node)
-
-    def _on_mission_event(self, event: Any) -> None:
-        """Show one runner event: leg and ETA, planned SoC, replans, link loss, the end."""
-        kind = getattr(event, "kind", type(event).__name__)
-        telemetry, battery = self.query_one(TelemetryPanel), self.query_one(BatteryGauge)
-        t = getattr(event, "t", None)
-        if kind == "progress":
-            telemetry.eta_s = event.eta_s
-            battery.planned = event.planned_soc
-            return
-        if kind == "leg_started":
-            telemetry.leg = f"{event.leg + 1}/{event.legs} {event.frm} → {event.to}"
-            battery.planned = event.planned_soc
-            self.log_event(f"leg {event.leg + 1}/{event.legs}: {event.frm} → {event.to} "
-                           f"({event.length_m:.0f} m), SoC {event.soc * 100:.0f}%", time_s=t)
-        elif kind == "stop_reached":
-            self.log_event(f"stop {event.node}: SoC {event.soc * 100:.0f}% "
-                           f"(planned {event.planned_soc * 100:.0f}%)", time_s=t)
-        elif kind == "charging":
-            battery.planned = event.target
-            if self._charging_at != event.node:
-                self._charging_at = event.node
-                how = "waiting (vehicle cannot charge)" if event.simulated else "charging"
-                self.log_event(f"{how} at {event.node} to {event.target * 100:.0f}%", time_s=t)
-            return
-        elif kind == "replanned":
-            path = tuple(event.plan.get("path", ()))
-            self.query_one(MapView).path = path
-            self.query_one(MapView).stops = tuple(s["node"] for s in event.plan.get("stops", ()))
-            if self.runner is not None:  # the table shows the plan in force
-                self.query_one(PlanTable).show(self.runner.plan, event.soc, self.leg_length,
-                                               show_timings=self.setup.show_timings)
-            self.log_event(f"replanned at {event.at} ({event.why})"
-                           f"{'; divert' if event.divert else ''}: {' → '.join(path)}",
-                           time_s=t, level="warn")
-        elif kind == "delivered":
-            telemetry.leg, telemetry.eta_s = f"delivered at {event.node}", None
-            self.log_event(f"delivered at {event.node}, SoC {event.soc * 100:.0f}%", time_s=t,
-                           level="good")
-        elif kind == "aborted":
-            telemetry.leg = f"aborted ({event.cause})"
-            self.log_event(f"aborted ({event.cause}): {event.reason}", time_s=t, level="error")
-        elif kind == "link_lost":
-            self.log_event(f"link lost: heartbeat {event.heartbeat_age_s:.1f} s old", time_s=t,
-                           level="error")
-        else:
-            detail = getattr(event, "reason", "") or ""
-            self.log_event(f"{kind.replace('_', ' ')} {detail}".strip(), time_s=t, level="warn")
-        self._charging_at = None
+        """Fly the current plan on the selected vehicle (``gcs.tui.mission``)."""
+        self.missions.fly()
 
     def action_abort(self) -> None:
         """Ask the runner to land at the nearest pad reachable with reserve."""
-        if self.runner is None:
-            self.form.show_error("abort: no mission is flying")
-            return
-        self.runner.abort()
-        self.log_event("abort requested: landing at the nearest reachable pad", level="warn")
+        self.missions.abort()
 
     def action_land_now(self) -> None:
         """Stop the mission and land where the vehicle is."""
-        self.workers.cancel_group(self, "mission")
-        self.runner = None
-        self.run_vehicle_command(VehicleCommand("land", (), "land"))
+        self.missions.land_now()
+
+    def on_mission_event(self, message: MissionEvent) -> None:
+        self.missions.show(message.event)
+
+    def on_mission_ended(self, message: MissionEnded) -> None:
+        self.missions.ended(message)
 
     # ------------------------------------------------------------------------------- command bar
     @on(Input.Submitted, "#command")
@@ -670,94 +514,9 @@ class SkywayApp(App[None]):
         self.log_event(f"speed {speedup:g}x ({where})")
 
     # ------------------------------------------------------------------------------- pads
-    def _idle_now(self) -> float:
-        """Plan time "now" with no mission flying: the form's departure (0 if unreadable)."""
-        try:
-            value = float(self.query_one("#depart", Input).value)
-        except ValueError:
-            return 0.0
-        return value if value >= 0.0 else 0.0
-
     def run_pad_command(self, command: PadCommand) -> None:
-        """Mark a pad busy for a while, or free it again.
-
-        With a mission flying the runner gets the change (``mark_busy`` with mission time
-        now..now+S, or ``update_graph`` with a copy whose pad has no busy window) and replans
-        at the next node if a stop ahead conflicts. Otherwise the app's network changes, its
-        planners are dropped, and the plan shown is planned again. Never an edit in place."""
-        node = command.node
-        if node not in self.graph:
-            self.log_event(f"{command.text}: no node {node!r} on this map", level="error")
-            return
-        if command.action == "busy":
-            self._pad_busy(node, command.seconds)
-        else:
-            self._pad_free(node)
-        self._sync_busy()
-
-    def _pad_busy(self, node: str, seconds: float) -> None:
-        runner = self.runner
-        self._marked.add(node)
-        if runner is not None:
-            t0 = runner.now()
-            window = (t0, t0 + seconds)
-            hit = stops_meeting(runner.plan, node, window, after=t0)
-            runner.mark_busy(node, window)
-            self._flight_marks[node] = max(window[1], self._flight_marks.get(node, window[1]))
-            what = ("replanning at the next node" if hit
-                    else "the mission's plan does not land there")
-            self.log_event(f"pad {node} busy for {seconds:g} s: {what}", time_s=t0,
-                           level="warn" if hit else "info")
-            return
-        t0 = self._idle_now()
-        window = (t0, t0 + seconds)
-        self._set_graph(with_busy(self.graph, node, window))
-        plan = self.plan
-        if plan is not None and stops_meeting(plan, node, window, after=plan.depart_s):
-            self.log_event(f"pad {node} busy for {seconds:g} s: the plan shown lands there; "
-                           "planning again", time_s=t0, level="warn")
-            self._replan_shown()
-        else:
-            self.log_event(f"pad {node} busy for {seconds:g} s "
-                           f"({clock(window[0])}–{clock(window[1])}): the next plan avoids it",
-                           time_s=t0)
-
-    def _pad_free(self, node: str) -> None:
-        runner = self.runner
-        self._marked.discard(node)
-        self._flight_marks.pop(node, None)
-        was_busy = bool(busy_windows(self.graph, node))
-        if was_busy:
-            self._set_graph(without_busy(self.graph, node))
-        if runner is not None:
-            if busy_windows(runner.graph, node):
-                runner.update_graph(without_busy(runner.graph, node), why=f"pad {node} freed")
-                self.log_event(f"pad {node} free: the mission may land there when it replans",
-                               time_s=runner.now(), level="good")
-            else:
-                self.log_event(f"pad {node} was not busy", time_s=runner.now())
-            return
-        if not was_busy:
-            self.log_event(f"pad {node} was not busy")
-            return
-        if self.plan is not None:
-            self.log_event(f"pad {node} free: planning the delivery shown again", level="good")
-            self._replan_shown()
-        else:
-            self.log_event(f"pad {node} free: the next plan may land there", level="good")
-
-    def _carry_marks(self, end_t: float) -> None:
-        """After a mission: pads marked busy in flight stay busy, on the app's network, for
-        what is left of their window (mission time ``end_t`` becomes the form's departure)."""
-        marks, self._flight_marks = self._flight_marks, {}
-        t0 = self._idle_now()
-        for node, t1 in sorted(marks.items()):
-            left = t1 - end_t
-            if left > 0 and node in self.graph:
-                self._set_graph(with_busy(self.graph, node, (t0, t0 + left)))
-                self.log_event(f"pad {node} stays busy for {left:.0f} s for the next plan",
-                               time_s=end_t)
-        self._sync_busy()
+        """Mark a pad busy for a while, or free it again (``gcs.tui.pads``)."""
+        self.pads.run(command)
 
     def _set_graph(self, graph: Any) -> None:
         """Plan on ``graph`` from now on: the planners made for the old network are dropped."""
@@ -770,20 +529,6 @@ class SkywayApp(App[None]):
         if self.request is not None and self.planner_name:
             self.form.show_error(f"planning with {self.planner_name}…")
             self._plan_job(self.planner_name, self.request)
-
-    def _sync_busy(self) -> None:
-        """Show the dispatcher's busy pads that are busy now (mission time when flying)."""
-        views = self.query(MapView)  # none while the app starts or shuts down
-        if not views:
-            return
-        view = views.first()
-        if not self._marked:
-            view.busy = ()
-            return
-        runner = self.runner
-        graph, t = (runner.graph, runner.now()) if runner is not None else (
-            self.graph, self._idle_now())
-        view.busy = busy_at(graph, self._marked, t)
 
     def run_vehicle_command(self, command: VehicleCommand) -> None:
         """Send a command to the selected vehicle (in a worker); refusals are logged."""

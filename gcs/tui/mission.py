@@ -1,0 +1,234 @@
+"""Mission control for the ground station: fly the plan shown, show what the runner reports.
+
+``MissionControl.fly`` checks that a plan and a connected vehicle at its source are there and
+flies it with the ``MissionRunner`` in a worker, with a flight log. Every runner event reaches
+the app as a Textual message (``MissionEvent``), in order, through the app's message queue; the
+end of the mission follows them as ``MissionEnded``, so the app shows the result only after
+every event. ``show`` matches the events by class: leg and ETA, planned SoC, stops, charging,
+replans (the map and the plan table follow the plan in force), link loss, delivery, abort.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from typing import TYPE_CHECKING, Any
+
+from textual.css.query import NoMatches
+from textual.message import Message
+
+from gcs.events import (
+    Aborted,
+    Charging,
+    Delivered,
+    Event,
+    LegStarted,
+    LinkLostEvent,
+    MissionResult,
+    Progress,
+    Replanned,
+    StopReached,
+)
+from gcs.tui.battery import BatteryGauge
+from gcs.tui.commandbar import VehicleCommand
+from gcs.tui.fleet import LinkState, VehicleSlot
+from gcs.tui.mapview import MapView
+from gcs.tui.plantable import PlanTable
+from gcs.tui.telemetry import TelemetryPanel
+from links import LinkError
+from planners import Plan, Request
+
+if TYPE_CHECKING:
+    from gcs.tui.app import SkywayApp
+
+AT_SOURCE_M = 5.0  # the vehicle must stand this close to the source to fly a plan
+
+
+class MissionEvent(Message):
+    """One runner event, for the app's ``on_mission_event``."""
+
+    def __init__(self, event: Event) -> None:
+        super().__init__()
+        self.event = event
+
+
+class MissionEnded(Message):
+    """The mission is over (``result`` None: it failed or was stopped); after every event."""
+
+    def __init__(self, result: MissionResult | None, end_t: float, log_name: str) -> None:
+        super().__init__()
+        self.result = result
+        self.end_t = end_t
+        self.log_name = log_name
+
+
+class MissionControl:
+    """Flies missions for ``app`` and shows their events."""
+
+    def __init__(self, app: SkywayApp) -> None:
+        self.app = app
+        self._charging_at: str | None = None
+
+    # ----------------------------------------------------------------------------- flying
+    def fly(self) -> None:
+        """Fly the current plan on the selected vehicle."""
+        app = self.app
+        slot = app.vehicle_slot
+        if app.plan is None or app.request is None:
+            app.form.show_error("fly: plan a delivery first (p)")
+            return
+        if app.runner is not None:
+            app.form.show_error("fly: a mission is already flying (a aborts it)")
+            return
+        if slot is None or slot.vehicle is None or slot.state != LinkState.CONNECTED:
+            what = "no vehicle" if slot is None else f"{slot.url} is {slot.state.value}"
+            app.form.show_error(f"fly: {what}; connect one in Vehicles (v)")
+            return
+        t = slot.telemetry
+        if t is not None:
+            sx, sy = app.scene.position(app.plan.source)
+            away = ((t.x - sx) ** 2 + (t.y - sy) ** 2) ** 0.5
+            if away > AT_SOURCE_M:
+                near = app.scene.nearest(t.x, t.y)
+                app.form.show_error(f"fly: {slot.url} is {away:.0f} m from the source "
+                                    f"{app.plan.source}; it stands at {near}: plan from there")
+                return
+        app.form.show_error("")
+        app.query_one(BatteryGauge).reset()
+        app.run_worker(self._job(slot, app.plan, app.request, app.planner_name),
+                       group="mission", exclusive=True, exit_on_error=False)
+
+    async def _job(self, slot: VehicleSlot, plan: Plan, request: Request, planner: str) -> None:
+        from gcs.cmd_fly import log_writer
+        from gcs.flightlog import FlightLog
+        from gcs.runner import MissionError, MissionRunner
+
+        app = self.app
+        assert slot.vehicle is not None
+        runner = MissionRunner(slot.vehicle, app.graph, app.profile, plan, request,
+                               planner=planner)
+        def post(ev: Event) -> None:
+            app.post_message(MissionEvent(ev))
+
+        runner.subscribe(post)
+        flight_log = FlightLog.create(request.source, request.destination)
+        flight_log.write({"kind": "start", "source": request.source,
+                          "destination": request.destination, "vehicle": slot.url,
+                          "map": app.setup.city.name, "drone": app.profile.name,
+                          "planner": planner, "plan": plan.to_json(), "via": "gcs"})
+        runner.subscribe(log_writer(flight_log))
+        app.flight_log = flight_log.path
+        app.runner = runner
+        app.log_event(f"fly {plan.source} → {plan.destination} on {slot.url}",
+                      time_s=plan.depart_s, level="good")
+        result: MissionResult | None = None
+        try:
+            result = await runner.run()
+        except asyncio.CancelledError:
+            app.log_event("mission stopped", level="warn")
+            raise
+        except (MissionError, LinkError) as exc:
+            app.form.show_error(f"fly: {exc}")
+            app.log_event(f"mission failed: {exc}", level="error")
+        except Exception as exc:
+            app.form.show_error(f"fly: {type(exc).__name__}: {exc}")
+            app.log_event(f"mission failed: {type(exc).__name__}: {exc}", level="error")
+        finally:
+            flight_log.close()
+            app.post_message(MissionEnded(result, runner.now(), flight_log.path.name))
+
+    def ended(self, message: MissionEnded) -> None:
+        """After the mission's last event: clear it, carry its pad marks, show the result."""
+        app = self.app
+        app.runner = None
+        with contextlib.suppress(NoMatches):  # the app may be closing down
+            app.pads.carry_marks(message.end_t)
+        result = message.result
+        if result is None:
+            return
+        app.result = result
+        level = "good" if result.delivered else "error"
+        app.log_event(f"mission {result.outcome}: {result.reason or 'done'}; "
+                      f"{len(result.stops)} stop(s), {result.replans} replan(s), "
+                      f"SoC {result.soc * 100:.0f}%; log {message.log_name}",
+                      time_s=message.end_t, level=level)
+        if result.node:
+            app.form.set_node("source", result.node)
+
+    def abort(self) -> None:
+        """Ask the runner to land at the nearest pad reachable with reserve."""
+        app = self.app
+        if app.runner is None:
+            app.form.show_error("abort: no mission is flying")
+            return
+        app.runner.abort()
+        app.log_event("abort requested: landing at the nearest reachable pad", level="warn")
+
+    def land_now(self) -> None:
+        """Stop the mission and land where the vehicle is."""
+        app = self.app
+        app.workers.cancel_group(app, "mission")
+        app.runner = None
+        app.run_vehicle_command(VehicleCommand("land", (), "land"))
+
+    # ----------------------------------------------------------------------------- showing
+    def show(self, event: Event) -> None:
+        """Show one runner event (matched by class)."""
+        app = self.app
+        try:
+            telemetry, battery = app.query_one(TelemetryPanel), app.query_one(BatteryGauge)
+        except NoMatches:  # the app is closing down
+            return
+        t = event.t
+        match event:
+            case Progress():
+                telemetry.eta_s = event.eta_s
+                battery.planned = event.planned_soc
+                return
+            case Charging():
+                battery.planned = event.target
+                if self._charging_at != event.node:
+                    self._charging_at = event.node
+                    how = "waiting (vehicle cannot charge)" if event.simulated else "charging"
+                    app.log_event(f"{how} at {event.node} to {event.target * 100:.0f}%",
+                                  time_s=t)
+                return
+            case LegStarted():
+                telemetry.leg = f"{event.leg + 1}/{event.legs} {event.frm} → {event.to}"
+                battery.planned = event.planned_soc
+                app.log_event(f"leg {event.leg + 1}/{event.legs}: {event.frm} → {event.to} "
+                              f"({event.length_m:.0f} m), SoC {event.soc * 100:.0f}%", time_s=t)
+            case StopReached():
+                app.log_event(f"stop {event.node}: SoC {event.soc * 100:.0f}% "
+                              f"(planned {event.planned_soc * 100:.0f}%)", time_s=t)
+            case Replanned():
+                self._replanned(event)
+            case Delivered():
+                telemetry.leg, telemetry.eta_s = f"delivered at {event.node}", None
+                app.log_event(f"delivered at {event.node}, SoC {event.soc * 100:.0f}%",
+                              time_s=t, level="good")
+            case Aborted():
+                telemetry.leg = f"aborted ({event.cause})"
+                app.log_event(f"aborted ({event.cause}): {event.reason}", time_s=t,
+                              level="error")
+            case LinkLostEvent():
+                app.log_event(f"link lost: heartbeat {event.heartbeat_age_s:.1f} s old",
+                              time_s=t, level="error")
+            case _:
+                detail: Any = getattr(event, "reason", "") or ""
+                app.log_event(f"{event.kind.replace('_', ' ')} {detail}".strip(), time_s=t,
+                              level="warn")
+        self._charging_at = None
+
+    def _replanned(self, event: Replanned) -> None:
+        app = self.app
+        path = tuple(event.plan.get("path", ()))
+        view = app.query_one(MapView)
+        view.path = path
+        view.stops = tuple(s["node"] for s in event.plan.get("stops", ()))
+        if app.runner is not None:  # the table shows the plan in force
+            app.query_one(PlanTable).show(app.runner.plan, event.soc, app.leg_length,
+                                          show_timings=app.setup.show_timings)
+        app.log_event(f"replanned at {event.at} ({event.why})"
+                      f"{'; divert' if event.divert else ''}: {' → '.join(path)}",
+                      time_s=event.t, level="warn")
