@@ -11,7 +11,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import threading
-import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,25 +33,21 @@ from gcs.tui.commandbar import (
     parse_command,
 )
 from gcs.tui.eventlog import EventLog
-from gcs.tui.fleet import LinkState, VehicleSlot, vehicle_options
+from gcs.tui.fleet import Fleet, VehicleSlot
 from gcs.tui.form import DeliveryForm, FormError, FormValues
 from gcs.tui.help import HelpScreen
-from gcs.tui.mapview import Drone, MapView
+from gcs.tui.mapview import MapView
 from gcs.tui.mission import MissionControl, MissionEnded, MissionEvent
 from gcs.tui.pads import PadDispatch
 from gcs.tui.plantable import CompareTable, PlanTable, clock
 from gcs.tui.scene import Scene
 from gcs.tui.telemetry import TelemetryPanel
-from links import BadVehicleUrl, LinkError
-from links.simclock import LoopClock
 from maps import CityMap
 from planners import DroneProfile, Infeasible, Plan, PlanResult, Request, RequestError
 
 if TYPE_CHECKING:
     from gcs.tui.vehicles import VehiclesPanel
 
-LINK_STALE_S = 2.0  # no fresh telemetry (or heartbeat) for this long shows the link as lost
-MIN_SPEEDUP, MAX_SPEEDUP = 0.25, 500.0  # the speed control's range (times real time)
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,11 +130,10 @@ class SkywayApp(App[None]):
         self.flight_log: Path | None = None  # the last mission's JSON Lines log
         self._planners: dict[tuple[str, float], Any] = {}
         self._planner_lock = threading.Lock()
-        self._slot_seq = 0
-        self._last_sample: dict[str, float] = {}
         self._next_pick = "source"
         self.pads = PadDispatch(self)
         self.missions = MissionControl(self)
+        self.fleet = Fleet(self)
         from planners import backends
 
         self.backend_names = [b.name for b in backends()]
@@ -183,7 +177,7 @@ class SkywayApp(App[None]):
         self._sync_map_marks()
         for url in self.setup.vehicles:
             self.connect_vehicle(url)
-        self.set_interval(0.25, self._check_links)
+        self.set_interval(0.25, self.fleet.check_links)
         self.set_interval(0.5, self.pads.sync)
 
     # ------------------------------------------------------------------------------- helpers
@@ -341,25 +335,12 @@ class SkywayApp(App[None]):
 
     # ------------------------------------------------------------------------------- vehicles
     def connect_vehicle(self, url: str) -> VehicleSlot:
-        """Add a vehicle slot for ``url`` and connect it in a worker; failures become its state."""
-        self._slot_seq += 1
-        slot = VehicleSlot(key=f"v{self._slot_seq}", url=url)
-        self.slots[slot.key] = slot
-        if self.selected is None:
-            self.selected = slot.key
-        self._show_slots()
-        self._link_job(slot)
-        return slot
+        """Add a vehicle slot for ``url`` and connect it (``gcs.tui.fleet``)."""
+        return self.fleet.connect(url)
 
     def select_vehicle(self, key: str) -> None:
         """Fly missions with the vehicle in slot ``key``."""
-        if key in self.slots:
-            self.selected = key
-            slot = self.slots[key]
-            self.log_event(f"selected vehicle {slot.url}")
-            self.query_one(BatteryGauge).reset()
-            self._show_slots()
-            self._show_telemetry(slot)
+        self.fleet.select(key)
 
     @property
     def vehicle_slot(self) -> VehicleSlot | None:
@@ -376,86 +357,6 @@ class SkywayApp(App[None]):
 
     def on_vehicles_panel_selected(self, message: VehiclesPanel.Selected) -> None:
         self.select_vehicle(message.key)
-
-    def _show_slots(self) -> None:
-        from gcs.tui.vehicles import VehiclesPanel
-
-        with contextlib.suppress(Exception):
-            self.query_one(VehiclesPanel).show(self.slots.values(), self.selected)
-
-    @work(group="links", exit_on_error=False)
-    async def _link_job(self, slot: VehicleSlot) -> None:
-        from links import open_vehicle
-
-        source = self.names.get(self.query_one("#source", Input).value.strip())
-        sim = slot.url == "sim" or slot.url.startswith("sim:")
-        opts = vehicle_options(self.graph, self.profile, start=source,
-                               speedup=self.speedup if sim else self.setup.speedup)
-        try:
-            vehicle = open_vehicle(slot.url, opts)
-            slot.vehicle = vehicle
-            self.log_event(f"connecting {slot.url}…")
-            await vehicle.connect(timeout_s=self.setup.connect_timeout_s)
-        except (BadVehicleUrl, LinkError, OSError, ImportError) as exc:
-            slot.state, slot.detail = LinkState.FAILED, str(exc)
-            self.log_event(f"{slot.url}: connection failed: {exc}", level="error")
-            self._show_slots()
-            return
-        slot.state, slot.fresh_at = LinkState.CONNECTED, time.monotonic()
-        self.log_event(f"{slot.url}: connected", level="good")
-        self._show_slots()
-        try:
-            async for t in vehicle.stream(rate_hz=10.0):
-                self._on_telemetry(slot, t)
-        except LinkError as exc:
-            slot.state, slot.detail = LinkState.LOST, str(exc)
-            self.log_event(f"{slot.url}: {exc}", level="error")
-            self._show_slots()
-
-    def _on_telemetry(self, slot: VehicleSlot, t: Any) -> None:
-        slot.telemetry, slot.fresh_at = t, time.monotonic()
-        if slot.key != self.selected:
-            return
-        self._show_telemetry(slot)
-        flying = self.runner is not None or t.armed
-        last = self._last_sample.get(slot.key)
-        if flying and (last is None or t.time_s - last >= 0.5 or t.time_s < last):
-            self._last_sample[slot.key] = t.time_s
-            self.query_one(BatteryGauge).record(t.soc)
-
-    def _show_telemetry(self, slot: VehicleSlot) -> None:
-        panel = self.query_one(TelemetryPanel)
-        panel.vehicle, panel.link_state = slot.url, slot.state.value
-        sim = isinstance(getattr(slot.vehicle, "clock", None), LoopClock)
-        panel.speedup = self.speedup if sim else self.setup.speedup
-        panel.telemetry = slot.telemetry
-        t = slot.telemetry
-        if t is not None:
-            self.query_one(BatteryGauge).soc = t.soc
-            self.query_one(MapView).drone = Drone(t.x, t.y, t.heading_deg)
-
-    def _check_links(self) -> None:
-        """Mark links lost when the vehicle says so or its telemetry went stale."""
-        now = time.monotonic()
-        for slot in self.slots.values():
-            if slot.state not in (LinkState.CONNECTED, LinkState.LOST):
-                continue
-            t = slot.telemetry
-            stale = now - slot.fresh_at > LINK_STALE_S
-            lost = stale or (t is not None and (not t.link_ok
-                                                or t.heartbeat_age_s > LINK_STALE_S))
-            new = LinkState.LOST if lost else LinkState.CONNECTED
-            if new != slot.state:
-                slot.state = new
-                slot.detail = "" if not lost else (
-                    f"no telemetry for {now - slot.fresh_at:.1f} s" if stale or t is None
-                    else f"heartbeat {t.heartbeat_age_s:.1f} s old")
-                self.log_event(f"{slot.url}: {'link lost' if lost else 'link restored'}"
-                               f"{': ' + slot.detail if lost else ''}",
-                               level="error" if lost else "good")
-                self._show_slots()
-                if slot.key == self.selected:
-                    self._show_telemetry(slot)
 
     # ------------------------------------------------------------------------------- missions
     def action_fly(self) -> None:
@@ -498,20 +399,8 @@ class SkywayApp(App[None]):
         self.set_speed(self.speedup * factor)
 
     def set_speed(self, speedup: float) -> None:
-        """Play the in-process simulated vehicles at ``speedup`` times real time from now on,
-        also mid-flight: their clock runs on from where it is at the new rate. Vehicles over
-        sockets (MAVLink, Tello) keep the speed their simulator was started with."""
-        speedup = min(max(speedup, MIN_SPEEDUP), MAX_SPEEDUP)
-        self.speedup = speedup
-        changed = []
-        for slot in self.slots.values():
-            clock = getattr(slot.vehicle, "clock", None)
-            if isinstance(clock, LoopClock):
-                clock.set_speedup(speedup)
-                changed.append(slot.url)
-        self.query_one(TelemetryPanel).speedup = speedup
-        where = ", ".join(changed) if changed else "no simulated vehicle yet"
-        self.log_event(f"speed {speedup:g}x ({where})")
+        """Play the in-process simulated vehicles at ``speedup`` times real time from now on."""
+        self.fleet.set_speed(speedup)
 
     # ------------------------------------------------------------------------------- pads
     def run_pad_command(self, command: PadCommand) -> None:
@@ -532,28 +421,7 @@ class SkywayApp(App[None]):
 
     def run_vehicle_command(self, command: VehicleCommand) -> None:
         """Send a command to the selected vehicle (in a worker); refusals are logged."""
-        slot = self.vehicle_slot
-        if slot is None or slot.vehicle is None or slot.state != LinkState.CONNECTED:
-            self.log_event(f"{command.text}: no connected vehicle selected", level="error")
-            return
-        if self.runner is not None and command.method not in ("land", "return_home", "hold"):
-            self.log_event(f"{command.text}: a mission is flying; abort it first", level="error")
-            return
-        if self.runner is not None:
-            self.workers.cancel_group(self, "mission")
-            self.runner = None
-        self._command_job(slot, command)
-
-    @work(group="commands", exit_on_error=False)
-    async def _command_job(self, slot: VehicleSlot, command: VehicleCommand) -> None:
-        assert slot.vehicle is not None
-        self.log_event(f"> {command.text} ({slot.url})")
-        try:
-            await getattr(slot.vehicle, command.method)(*command.args)
-        except LinkError as exc:
-            self.log_event(f"{command.text}: {exc}", level="error")
-            return
-        self.log_event(f"{command.text}: done", level="good")
+        self.fleet.command(command)
 
     # ------------------------------------------------------------------------------- navigation
     def action_vehicles(self) -> None:
