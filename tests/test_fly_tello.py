@@ -97,6 +97,7 @@ def test_fly_refuses_a_speedup_above_the_tello_emulators_limit(
     assert not (tmp_path / "flights").exists()
 
 
+@pytest.mark.slow  # real UDP and the emulator's own clock: wall time
 def test_fly_delivers_over_the_test_bed_on_the_tello_emulator(
     testbed: CityMap, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
@@ -243,6 +244,7 @@ def _stayed_landed(
     return stop, records
 
 
+@pytest.mark.slow  # real UDP and the emulator's own clock: wall time
 def test_tello_cannot_charge_so_it_stays_landed_at_the_stop(
     testbed: CityMap, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
@@ -273,6 +275,7 @@ def test_tello_cannot_charge_so_it_stays_landed_at_the_stop(
     assert emu.events == []
 
 
+@pytest.mark.slow  # real UDP and the emulator's own clock: wall time
 def test_the_same_against_a_skyway_sim_tello_process(
     testbed: CityMap, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],

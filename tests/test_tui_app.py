@@ -231,6 +231,7 @@ def test_fly_on_sim_until_delivered_then_switch_to_mavlink_over_udp(sydney: Any)
     asyncio.run(run())
 
 
+@pytest.mark.slow  # a flight on the wall clock (the ground station plays in real time)
 def test_mavlink_simulator_killed_mid_flight_shows_link_loss_within_3_s(sydney: Any) -> None:
     city, graph, profile = sydney
     src, dst = far_pair(graph)
@@ -281,6 +282,7 @@ def test_fresh_start_prefills_a_delivery_that_needs_a_stop_or_two(sydney: Any) -
     assert all(graph.nodes[n].get("name") for n in pair)  # landmarks, when the map names them
 
 
+@pytest.mark.slow  # a flight on the wall clock (the ground station plays in real time)
 def test_abort_lands_at_a_rooftop_and_land_now_lands_where_it_is(sydney: Any) -> None:
     city, graph, profile = sydney
     src, dst = "world-tower", "international-tower-2"

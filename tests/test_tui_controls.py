@@ -451,6 +451,7 @@ def test_bad_pad_lines_give_a_one_line_reason_and_change_nothing(testbed: Any) -
     asyncio.run(run())
 
 
+@pytest.mark.slow  # a flight on the wall clock (the ground station plays in real time)
 def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
     sydney: Any,
 ) -> None:
@@ -505,6 +506,7 @@ def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
     asyncio.run(run())
 
 
+@pytest.mark.slow  # a flight on the wall clock (the ground station plays in real time)
 def test_the_speed_changes_mid_flight_by_key_and_by_command(
     sydney: tuple[Any, Any, Any],
 ) -> None:
