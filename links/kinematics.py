@@ -2,9 +2,10 @@
 
 Both the in-process ``SimVehicle`` and the loopback MAVLink simulator step the same
 ``Kinematics`` so that a flight behaves alike through either link. Drain and charging come from
-``planners.energy`` (the one energy model; design.md section 2); nothing is copied here. It is
-imported when a ``Kinematics`` is built, so that the backends, which use ``LocalFrame`` from
-here, stay free of ``planners`` (design.md section 5).
+``planners.energy`` (the one energy model; docs/energy.md); nothing is copied here. It is
+imported when a ``Kinematics`` is built, so that the backends stay free of ``planners``
+(docs/links.md). ``LocalFrame``, ``FenceZone`` and ``nearest_pad`` live in ``links.frames`` and
+are re-exported here.
 """
 
 from __future__ import annotations
@@ -15,7 +16,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from links.vehicle import LandedState, Origin, PadSpec
+from links.frames import FenceZone as FenceZone
+from links.frames import LocalFrame as LocalFrame
+from links.frames import PreparedZone
+from links.frames import nearest_pad as nearest_pad
+from links.vehicle import LandedState, PadSpec
 
 if TYPE_CHECKING:
     from planners.energy import DroneProfile
@@ -317,93 +322,6 @@ class SimClock:
         return sim_seconds / self.speedup
 
 
-class LocalFrame:
-    """East-north-up metres around an origin <-> WGS84, by an azimuthal equidistant projection."""
-
-    def __init__(self, origin: Origin) -> None:
-        from pyproj import Transformer
-
-        self.origin = origin
-        proj = (
-            f"+proj=aeqd +lat_0={origin.lat} +lon_0={origin.lon} +datum=WGS84 +units=m +no_defs"
-        )
-        self._to_geo = Transformer.from_crs(proj, "EPSG:4326", always_xy=True)
-        self._to_local = Transformer.from_crs("EPSG:4326", proj, always_xy=True)
-
-    def to_geodetic(self, x: float, y: float, z: float) -> tuple[float, float, float]:
-        """(lat, lon, alt AMSL) of local (x, y, z)."""
-        lon, lat = self._to_geo.transform(x, y)
-        return float(lat), float(lon), self.origin.alt + z
-
-    def to_local(self, lat: float, lon: float, alt: float) -> tuple[float, float, float]:
-        """Local (x, y, z) of (lat, lon, alt AMSL)."""
-        x, y = self._to_local.transform(lon, lat)
-        return float(x), float(y), alt - self.origin.alt
-
-
-def nearest_pad(pads: Sequence[PadSpec], x: float, y: float) -> PadSpec | None:
-    """The pad nearest to (x, y) in the plane, or None when there are none."""
-    if not pads:
-        return None
-    return min(pads, key=lambda p: (p.x - x) ** 2 + (p.y - y) ** 2)
-
-
-@dataclass(frozen=True, slots=True)
-class FenceZone:
-    """One geofence zone in local metres: a polygon (``ring``) or a circle (``centre``,
-    ``radius_m``) with an altitude band [``floor``, ``ceiling``] (local z).
-
-    An exclusion zone (the default) closes its band to flight: a no-fly zone of design.md
-    section 1. Inclusion zones are where flight may go; as on ArduPilot the vehicle must be
-    inside every inclusion zone at once (and within its band).
-    """
-
-    ring: tuple[tuple[float, float], ...] = ()
-    centre: tuple[float, float] | None = None
-    radius_m: float = 0.0
-    floor: float = 0.0
-    ceiling: float = math.inf
-    inclusion: bool = False
-
-    def __post_init__(self) -> None:
-        if self.centre is None and len(self.ring) < 3:
-            msg = f"fence polygon needs at least 3 vertices, got {len(self.ring)}"
-            raise ValueError(msg)
-        if self.centre is not None and not self.radius_m > 0:
-            msg = f"fence circle needs a radius > 0, got {self.radius_m}"
-            raise ValueError(msg)
-        if not self.ceiling > self.floor:
-            msg = f"fence band: ceiling {self.ceiling} must be above floor {self.floor}"
-            raise ValueError(msg)
-
-
-class _PreparedZone:
-    """A ``FenceZone`` with its polygon prepared for fast point queries."""
-
-    __slots__ = ("poly", "zone")
-
-    def __init__(self, zone: FenceZone) -> None:
-        self.zone = zone
-        self.poly: object = None
-        if zone.centre is None:
-            import shapely
-            from shapely.geometry import Polygon
-
-            self.poly = Polygon(zone.ring)
-            shapely.prepare(self.poly)
-
-    def covers(self, x: float, y: float, z: float | None) -> bool:
-        """Whether (x, y) is in the area and z (None: any height) in the band."""
-        zn = self.zone
-        if z is not None and not zn.floor <= z <= zn.ceiling:
-            return False
-        if zn.centre is not None:
-            return math.hypot(x - zn.centre[0], y - zn.centre[1]) <= zn.radius_m
-        import shapely
-
-        return bool(shapely.intersects_xy(self.poly, x, y))
-
-
 GUIDED_MODES = frozenset({"GUIDED"})
 ARMABLE_MODES = frozenset({"STABILIZE", "GUIDED", "LOITER", "ALT_HOLD", "POSHOLD", "AUTO"})
 
@@ -430,7 +348,7 @@ class Copter:
         self.rtl_alt_m = 15.0
         self.ready_after_s = ready_after_s
         self.texts: list[tuple[int, str]] = []  # (MAV_SEVERITY, text) not yet sent
-        self.fence: list[_PreparedZone] = []  # one per zone, in upload order
+        self.fence: list[PreparedZone] = []  # one per zone, in upload order
         self.fence_enabled = True  # FENCE_ENABLE
         self._rtl_phase = ""
         self._battery_fs = False
@@ -475,7 +393,7 @@ class Copter:
 
     def set_fence_zones(self, zones: Sequence[FenceZone]) -> None:
         """Replace the fence with these zones (exclusion and inclusion, polygons and circles)."""
-        self.fence = [_PreparedZone(z) for z in zones]
+        self.fence = [PreparedZone(z) for z in zones]
 
     def in_fence(self, x: float, y: float, z: float | None = None) -> bool:
         """Whether (x, y, z) breaches the fence: inside an exclusion zone's band, or outside an
