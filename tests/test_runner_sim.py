@@ -41,7 +41,8 @@ from links import LandedState, open_vehicle
 from planners.energy import DroneProfile, flight_soc, load_profile
 from planners.plan import Plan, Request
 from planners.registry import default_planner, make_planner
-from tests.helpers_flights import sydney_network, two_stop_request
+from tests.helpers_flights import sydney_network as sydney_network  # re-exported (older importers)
+from tests.helpers_flights import two_stop_request
 
 MARGIN = RunnerOptions().reserve_margin
 SOC_TOL = 0.03  # flown against planned SoC at every stop and at delivery
@@ -49,9 +50,9 @@ TIME_TOL_S = 5.0  # flown against planned time at every stop
 FLIGHT_BOUND_S = 7200.0  # vehicle seconds: no test flight is near this long
 
 
-@pytest.fixture(scope="module")
-def sydney() -> tuple[Any, DroneProfile]:
-    return sydney_network()
+@pytest.fixture
+def sydney(sydney_net: tuple[Any, DroneProfile]) -> tuple[Any, DroneProfile]:
+    return sydney_net
 
 
 async def fly(

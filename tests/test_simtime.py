@@ -80,7 +80,9 @@ def test_a_headwind_two_stop_delivery_is_the_same_twice_at_max() -> None:
     _same(a, b)
 
 
-def test_time_stands_still_while_a_thread_works_and_the_answer_costs_a_fixed_time() -> None:
+def test_time_stands_still_while_a_thread_works_and_the_answer_costs_a_fixed_time(
+    sim_time: Any,
+) -> None:
     def work() -> float:
         time.sleep(0.05)  # real time: the loop must not move meanwhile
         return 42.0
@@ -102,7 +104,7 @@ def test_time_stands_still_while_a_thread_works_and_the_answer_costs_a_fixed_tim
         task.cancel()
         return t0, t1, value, len(ticks)
 
-    t0, t1, value, ticks = run_virtual(go())
+    t0, t1, value, ticks = sim_time(go())
     assert value == 42.0
     assert t1 - t0 == pytest.approx(THREAD_COST_S, abs=1e-9)
     # the ticker ran on the virtual clock alone: one tick per 10 ms of loop time, not of wall
