@@ -38,7 +38,7 @@ class RunnerOptions:
     link_timeout_s: float = 10.0  # loop seconds (wall; vehicle time on a virtual loop) to wait
     # for a lost link
     link_loss_s: float = 2.0  # heartbeat age (1 Hz heartbeats: two missed) taken as a lost link
-    tick_s: float = 0.05  # loop seconds between progress checks (see gcs.simtime)
+    tick_s: float = 0.05  # vehicle seconds between progress checks (RunnerBase._pause)
     charge_report_s: float = 1.0  # mission seconds between Charging events while charging
     charge_tolerance: float = 0.002
     late_tolerance_s: float = 5.0

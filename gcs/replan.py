@@ -176,7 +176,7 @@ class Replanning(RunnerBase):
         landed: tuple[float, float] | None = None
         t0 = self.now()
         while not task.done():
-            await asyncio.wait({task}, timeout=self.options.tick_s)
+            await self._wait_for(task, self.options.tick_s)
             if hover_soc is None or landed is not None or task.done():
                 continue
             tel = self._tel()

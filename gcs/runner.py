@@ -304,8 +304,7 @@ class MissionRunner(StopHandling):
         ax, ay, az = self._target(a)
         total = math.dist((ax, ay, az), (bx, by, bz)) or 1.0
         while True:
-            done, _ = await asyncio.wait({task}, timeout=self.options.tick_s)
-            if done:
+            if await self._wait_for(task, self.options.tick_s):
                 task.result()  # raises the vehicle's error, LinkLost included
                 return None
             tel = self.vehicle.telemetry

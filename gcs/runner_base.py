@@ -41,6 +41,7 @@ from gcs.events import (
     MissionResult,
     Subscriber,
 )
+from links.sim import SimVehicle
 from links.vehicle import LandedState, LinkError, LinkLost, Telemetry, Vehicle
 from maps.model import Pad
 from planners.energy import DroneProfile, drain_rate
@@ -216,7 +217,7 @@ class RunnerBase:
                 eta = now + charge_time(self.profile, tel.soc, target, rate)
                 self._emit(Charging(t=now, node=node, soc=tel.soc, target=target, eta_s=eta))
             # Poll finely: a fast pad charges a lot in one tick.
-            await asyncio.sleep(self.options.tick_s / 5)
+            await self._pause(self.options.tick_s / 5)
         tel = self._tel()
         self._emit(Charging(t=self.now(), node=node, soc=tel.soc, target=target, eta_s=self.now()))
 
@@ -240,6 +241,23 @@ class RunnerBase:
     def _replan_profile(self) -> DroneProfile:
         return replan_profile(self.profile, self.options.reserve_margin,
                               self._s.request.payload_kg, self.drain_factor())
+
+    def _rate(self) -> float:
+        """Vehicle seconds per loop second: an in-process simulator played faster than real
+        time on an ordinary loop (the ground station) runs its clock ``speedup`` times the
+        loop's; 1 for any other vehicle, and on simulated time, where the loop's clock is the
+        vehicle's (gcs.simtime)."""
+        return self.vehicle.clock.speedup if isinstance(self.vehicle, SimVehicle) else 1.0
+
+    async def _pause(self, vehicle_s: float) -> None:
+        """Sleep ``vehicle_s`` of vehicle time: the runner checks on the vehicle's clock, so
+        that it reacts as finely at any playback speed."""
+        await asyncio.sleep(vehicle_s / self._rate())
+
+    async def _wait_for(self, task: asyncio.Future[Any], vehicle_s: float) -> bool:
+        """Wait up to ``vehicle_s`` of vehicle time for ``task``; whether it is done."""
+        done, _ = await asyncio.wait({task}, timeout=vehicle_s / self._rate())
+        return bool(done)
 
     def _link_down(self, tel: Telemetry) -> bool:
         return (not tel.link_ok) or tel.heartbeat_age_s > self.options.link_loss_s

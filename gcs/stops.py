@@ -9,7 +9,6 @@ back leg replans from the ground there (``_recover``).
 
 from __future__ import annotations
 
-import asyncio
 import functools
 from typing import Any
 
@@ -93,14 +92,14 @@ class StopHandling(Replanning):
                 if not await self._command(functools.partial(self.vehicle.set_battery, curve)):
                     break
                 self._note(self._tel())
-                await asyncio.sleep(max(self.options.tick_s, 0.1))
+                await self._pause(max(self.options.tick_s, 0.1))
         await self._wait_until(end, node)
         ok = await self._command(lambda: self.vehicle.set_battery(stop.soc_depart))
         tel = self._tel()
         for _ in range(40 if ok else 0):  # let the new estimate arrive (about 2 s at most)
             if tel.soc >= stop.soc_depart - 0.015:
                 break
-            await asyncio.sleep(self.options.tick_s)
+            await self._pause(self.options.tick_s)
             tel = self._tel()
         if not ok or tel.soc < stop.soc_depart - self.options.soc_margin:
             self._emit(Deviation(
@@ -116,7 +115,7 @@ class StopHandling(Replanning):
         while self.now() < t_end:
             tel = self._tel()
             self._note(tel)
-            await asyncio.sleep(self.options.tick_s)
+            await self._pause(self.options.tick_s)
 
     async def _recover(self, node: str, why: str) -> None:
         """Land at ``node``, charge full where possible, and replan from the ground there;

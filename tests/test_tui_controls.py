@@ -540,10 +540,11 @@ def test_the_speed_changes_mid_flight_by_key_and_by_command(
             await _command(pilot, "speed 200")
             assert clock.speedup == 200.0 and "speed 200x (sim)" in app.event_log.lines_text
             for bad in ("speed max", "speed 0", "speed fast"):
+                before = len(app.event_log.lines_text)
                 await _command(pilot, bad)
                 assert clock.speedup == 200.0
-                assert any(line.startswith("command: speed") for line in
-                           app.event_log.lines_text[-1:]), app.event_log.lines_text[-3:]
+                new = app.event_log.lines_text[before:]  # the flight logs on meanwhile
+                assert any(line.startswith("command: speed") for line in new), new
             await _until(pilot, lambda: app.runner is None, 60)
             assert app.result is not None and app.result.delivered, app.result
 
