@@ -46,7 +46,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 def _names(text: str | None) -> list[str]:
     """The back-ends named by ``--planners``; a usage error names an unknown one."""
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from planners.registry import backends
 
     known = [b.name for b in backends()]
@@ -68,7 +68,7 @@ def _names(text: str | None) -> list[str]:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     """Run the comparison and print the table or JSON."""
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
 
     names = _names(args.planners)
     if args.requests < 1:
@@ -117,7 +117,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def _fractions(option: str, text: str, *, low_open: bool) -> list[float]:
     """The comma-separated numbers of ``option``, each in [0, 1] ((0, 1] when ``low_open``)."""
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
 
     out = []
     for part in text.split(","):
@@ -135,7 +135,7 @@ def _fractions(option: str, text: str, *, low_open: bool) -> list[float]:
 
 def _matrix(args: argparse.Namespace, names: list[str]) -> int:
     """``compare --matrix``: planners.matrix's cells on the user's map and drone."""
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
 
     busy = _fractions("--busy", args.busy, low_open=False)
     lows = _fractions("--soc-low", args.soc_low, low_open=True)

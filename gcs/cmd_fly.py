@@ -10,11 +10,12 @@ at the nearest rooftop reachable with reserve); a second Ctrl-C stops the progra
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gcs.cli import positive_number
+from gcs.cliutil import EXIT_ABORTED, EXIT_INFEASIBLE, EXIT_OK, positive_number, speedup_value
 from gcs.vehicle_setup import (
     AT_SOURCE_M,
     choose_roof_landing,
@@ -30,10 +31,6 @@ if TYPE_CHECKING:
     from planners.energy import DroneProfile
     from planners.plan import Plan, Request
 
-EXIT_OK = 0
-EXIT_BAD_INPUT = 2
-EXIT_INFEASIBLE = 3
-EXIT_ABORTED = 4
 STATUSTEXT_SHOWN = 4  # print autopilot messages up to MAV_SEVERITY_WARNING (all are logged)
 
 
@@ -45,8 +42,11 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
                    help="sim (default; sim:resets and sim:drains have the battery of "
                         "ArduPilot SITL and of a real Tello), mavlink:<connection string> or "
                         "tello:<ip>")
-    p.add_argument("--speedup", type=positive_number, default=1.0, metavar="K",
-                   help="simulators: run K times faster than real time")
+    p.add_argument("--speedup", type=speedup_value, default=None, metavar="K|max",
+                   help="sim vehicle: play the flight at K times real time, or max (the "
+                        "default: as fast as the CPU goes); the flight is the same at any "
+                        "speed, on one simulated clock. Simulators over sockets (mavlink:, "
+                        "tello:): K times real time (default 1)")
     p.add_argument("--roof-landing", choices=("land", "hover"), default=None,
                    help="land on the roof or hover at roof height (stops then wait the planned "
                         "charge time, the battery estimate reset along the charging curve; it "
@@ -116,7 +116,7 @@ def _network(args: argparse.Namespace) -> tuple[Any, Any, DroneProfile]:
 
 def _plan(args: argparse.Namespace, graph: Any, profile: DroneProfile) -> tuple[str, Request, Any]:
     """Check the request against the network and plan it."""
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from planners.plan import Request
     from planners.registry import make_planner
 
@@ -191,15 +191,41 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     from gcs.flightlog import flights_dir, new_flight_id
     from links import open_vehicle
 
+    simulated = _in_process(args.vehicle)
+    if args.speedup is None:
+        args.speedup = math.inf if simulated else 1.0
+    elif math.isinf(args.speedup) and not simulated:
+        from gcs.cliutil import UsageError
+
+        msg = (f"--speedup max needs the in-process vehicle (--vehicle sim); {args.vehicle} "
+               "runs in real time: give a number")
+        raise UsageError(msg)
+    if args.vehicle.startswith("tello:"):
+        from links.tellosim import MAX_SPEEDUP
+
+        if args.speedup > MAX_SPEEDUP:
+            from gcs.cliutil import UsageError
+
+            msg = (f"--speedup {args.speedup:g}: a flight on the Tello emulator matches the 1x "
+                   f"flight only up to {MAX_SPEEDUP:g}x")
+            raise UsageError(msg)
     log_path = flights_dir() / f"{new_flight_id(request.source, request.destination)}.jsonl"
     tlog = log_path.with_suffix(".tlog") if args.vehicle.startswith("mavlink:") else None
+    # The in-process vehicle runs on the loop's clock, which is vehicle time (gcs.simtime):
+    # speedup 1 of the loop, the loop paced at --speedup.
     opts = vehicle_options(graph, profile, request.source, soc=request.soc,
-                           speedup=args.speedup, tlog=tlog, ground_amsl=args.ground_amsl)
+                           speedup=1.0 if simulated else args.speedup, tlog=tlog,
+                           ground_amsl=args.ground_amsl)
     vehicle = open_vehicle(args.vehicle, opts)  # a bad URL fails here, before any log exists
     log = FlightLog(log_path)
+    coro = _fly_async(args, vehicle, graph, profile, name, request, result, log, opts)
     try:
-        res = asyncio.run(_fly_async(args, vehicle, graph, profile, name, request, result, log,
-                                     opts))
+        if simulated:
+            from gcs.simtime import run_virtual
+
+            res = run_virtual(coro, None if math.isinf(args.speedup) else args.speedup)
+        else:
+            res = asyncio.run(coro)
     except _Infeasible as exc:
         log.write({"kind": "aborted", "reason": str(exc), "cause": "plan"})
         return _infeasible(args, exc.result)
@@ -217,6 +243,11 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     print(f"skyway: not delivered ({res.outcome}): {res.reason}; flight log {log.path}",
           file=sys.stderr)
     return EXIT_ABORTED
+
+
+def _in_process(url: str) -> bool:
+    """``sim``, ``sim:resets``, ``sim:drains``: the in-process vehicle, on simulated time."""
+    return url == "sim" or url.startswith("sim:")
 
 
 def summary_json(res: MissionResult, log_path: Path) -> dict[str, Any]:
@@ -249,7 +280,8 @@ async def _fly_async(
     log.write({"kind": "start", "source": request.source, "destination": request.destination,
                "vehicle": args.vehicle, "map": args.map, "drone": profile.name,
                "planner": planner, "request": _request_json(request), "plan": plan.to_json(),
-               "speedup": args.speedup, "tlog": str(opts.tlog) if opts.tlog else None})
+               "speedup": "max" if math.isinf(args.speedup) else args.speedup,
+               "tlog": str(opts.tlog) if opts.tlog else None})
     display = _Display(plan, quiet=args.json)
 
     def said(text: StatusText) -> None:
@@ -265,7 +297,7 @@ async def _fly_async(
         if args.vehicle.startswith("mavlink:"):
             away = source_offset(vehicle.telemetry, (float(src["x"]), float(src["y"])))
             if away > AT_SOURCE_M:
-                from gcs.cli import UsageError
+                from gcs.cliutil import UsageError
 
                 msg = (f"--vehicle: {args.vehicle} stands {away:.0f} m from the source "
                        f"{request.source}; fly from where it stands or move it there")
@@ -293,6 +325,13 @@ async def _fly_async(
                                   reserve_margin=args.reserve_margin),
         )
         runner.subscribe(log_writer(log))
+        lag = None
+        if args.vehicle.startswith("tello:"):  # a state stream: how far behind the vehicle
+            from gcs.simtime import LinkLag
+
+            lag = LinkLag(args.speedup)
+            runner.subscribe(lambda _ev: lag.sample(
+                vehicle.telemetry.heartbeat_age_s if vehicle.telemetry else math.inf))
         runner.subscribe(display.on_event)
         loop = asyncio.get_running_loop()
         with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -301,13 +340,15 @@ async def _fly_async(
             with display:
                 res = await runner.run()
         except MissionError as exc:
-            from gcs.cli import UsageError
+            from gcs.cliutil import UsageError
 
             log.write({"kind": "aborted", "reason": str(exc), "cause": "plan"})
             raise UsageError(str(exc)) from None
         finally:
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.remove_signal_handler(signal.SIGINT)
+        if lag is not None:
+            log.write(lag.to_json())
         log.write({"kind": "summary", **summary_json(res, log.path)})
         return res
     finally:
@@ -352,19 +393,17 @@ def _request_json(r: Request) -> dict[str, Any]:
 
 
 def log_writer(log: FlightLog, *, progress_every_s: float = 1.0) -> Any:
-    """A runner subscriber writing every event to ``log``; progress at most every second."""
-    import time
-
+    """A runner subscriber writing every event to ``log``; progress at most every second of
+    mission time (so that the log is the same at any speedup)."""
     from gcs.runner import Charging, Progress
 
     last: dict[str, float] = {}
 
     def write(ev: Event) -> None:
         if isinstance(ev, Progress | Charging):
-            now = time.monotonic()
-            if now - last.get(ev.kind, -1e9) < progress_every_s:
+            if ev.t - last.get(ev.kind, -1e9) < progress_every_s:
                 return
-            last[ev.kind] = now
+            last[ev.kind] = ev.t
         log.write(ev.to_json())
 
     return write
@@ -491,7 +530,7 @@ def _f(v: float | None, spec: str = ".1f") -> str:
 def _cmd_logs_show(args: argparse.Namespace) -> int:
     import json
 
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from gcs.flightlog import FlightLogError, find_log, read_log, summarize
 
     try:
@@ -558,7 +597,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     try:
         args.out.write_text(text, encoding="utf-8")
     except OSError as exc:
-        from gcs.cli import UsageError
+        from gcs.cliutil import UsageError
 
         raise UsageError(f"--out: cannot write {args.out} ({exc.strerror})") from None
     if args.json:

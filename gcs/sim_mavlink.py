@@ -46,7 +46,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 
 def _home(text: str) -> tuple[float, float, float]:
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from links.mavsim_autopilot import SITL_HOME
 
     parts = text.split(",")
@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     """Start the simulator and serve until Ctrl-C."""
     from pathlib import Path
 
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from links import Origin, PadSpec
     from links.kinematics import LocalFrame
     from links.mavproto import parse_endpoint, signing_key_from

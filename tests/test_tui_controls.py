@@ -17,7 +17,7 @@ from textual.widgets import DataTable, Input, Static
 
 from gcs.cli import main
 from gcs.cmd_map import network_from_args
-from gcs.tui.app import GcsSetup, SkywayApp, busy_windows
+from gcs.tui.app import GcsSetup, SkywayApp
 from gcs.tui.commandbar import (
     DEFAULT_BUSY_S,
     CommandError,
@@ -29,6 +29,7 @@ from gcs.tui.commandbar import (
 from gcs.tui.fleet import LinkState
 from gcs.tui.help import HelpScreen
 from gcs.tui.mapview import BUSY_GLYPH, FG, FG_BUSY, MapView
+from gcs.tui.pads import busy_windows
 from planners.plan import Plan, Request
 from planners.registry import backends, make_planner
 from tests.test_tui_app import logged
@@ -450,6 +451,7 @@ def test_bad_pad_lines_give_a_one_line_reason_and_change_nothing(testbed: Any) -
     asyncio.run(run())
 
 
+@pytest.mark.slow  # a flight on the wall clock (the ground station plays in real time)
 def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
     sydney: Any,
 ) -> None:
@@ -486,7 +488,8 @@ def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
             replans = [line for line in app.event_log.lines_text
                        if line.startswith(f"replanned at {plan.path[1]} (pad {first} busy")]
             assert replans, "\n".join(app.event_log.lines_text)
-            assert first not in [s.node for s in result.stops]
+            assert first not in [s.node for s in result.stops], "\n".join(
+                app.event_log.lines_text)
             table = app.query_one("#plan-rows", DataTable)
             rows = [table.get_row_at(i)[1] for i in range(table.row_count)]
             assert first not in rows and rows[0] == plan.path[1] and rows[-1] == dst
@@ -499,5 +502,50 @@ def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
             start, end = busy_windows(app.graph, first)[-1]
             assert start == 0.0 and t1 - runner.now() <= end < t1 - t0 - 10.0
             assert busy_windows(graph, first) == ()
+
+    asyncio.run(run())
+
+
+@pytest.mark.slow  # a flight on the wall clock (the ground station plays in real time)
+def test_the_speed_changes_mid_flight_by_key_and_by_command(
+    sydney: tuple[Any, Any, Any],
+) -> None:
+    """``]`` doubles the simulated vehicle's playback speed, ``[`` halves it, ``speed K`` sets
+    it, mid-flight: the sim's clock runs on from where it is at the new rate, the telemetry
+    panel shows it, and the delivery still lands. ``speed max`` and ``speed 0`` are refused."""
+    from gcs.tui.telemetry import TelemetryPanel
+    from links.simclock import LoopClock
+
+    async def run() -> None:
+        app = _app(sydney, vehicles=("sim",), source="world-tower",
+                   destination="international-tower-2", planner="mixed", speedup=10.0)
+        async with app.run_test(size=SIZE) as pilot:
+            slot = next(iter(app.slots.values()))
+            await _until(pilot, lambda: slot.state == LinkState.CONNECTED)
+            clock = slot.vehicle.clock  # type: ignore[union-attr]
+            assert isinstance(clock, LoopClock) and clock.speedup == 10.0
+            app.action_plan()
+            await _until(pilot, lambda: app.plan is not None)
+            app.action_fly()
+            await _until(pilot, lambda: app.runner is not None)
+            await _until(pilot, lambda: slot.telemetry is not None and slot.telemetry.armed)
+            app.query_one(MapView).focus()
+            await pilot.press("right_square_bracket")
+            assert clock.speedup == 20.0 and app.speedup == 20.0
+            assert app.query_one(TelemetryPanel).speedup == 20.0
+            t0 = clock.now()
+            await pilot.press("left_square_bracket")
+            assert clock.speedup == 10.0
+            assert clock.now() >= t0  # the clock runs on, it does not jump back
+            await _command(pilot, "speed 200")
+            assert clock.speedup == 200.0 and "speed 200x (sim)" in app.event_log.lines_text
+            for bad in ("speed max", "speed 0", "speed fast"):
+                before = len(app.event_log.lines_text)
+                await _command(pilot, bad)
+                assert clock.speedup == 200.0
+                new = app.event_log.lines_text[before:]  # the flight logs on meanwhile
+                assert any(line.startswith("command: speed") for line in new), new
+            await _until(pilot, lambda: app.runner is None, 60)
+            assert app.result is not None and app.result.delivered, app.result
 
     asyncio.run(run())
