@@ -144,8 +144,14 @@ def test_fly_prints_the_autopilots_refusal(sitl: Sitl, world: tuple[Any, Any],
     finally:
         watch.mav.param_set_send(watch.target_system, 1, b"BATT_ARM_VOLT", 0.0,
                                  M.MAV_PARAM_TYPE_REAL32)
-        watch.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+        echo = None
+        deadline = time.monotonic() + 10
+        while echo is None and time.monotonic() < deadline:
+            m = watch.recv_match(type="PARAM_VALUE", blocking=True, timeout=1)
+            if m is not None and m.param_id == "BATT_ARM_VOLT":
+                echo = m
         watch.close()
+    assert echo is not None and echo.param_value == 0.0, "BATT_ARM_VOLT was not restored"
     assert out.returncode == 4, out.stderr
     said = [ln for ln in out.stderr.splitlines() if ln.startswith("autopilot: ")]
     assert any("batt" in ln.lower() for ln in said), out.stderr
