@@ -37,6 +37,7 @@ __all__ = ["EXIT_ABORTED", "EXIT_BAD_INPUT", "EXIT_BUG", "EXIT_INFEASIBLE", "EXI
 # that ``skyway --help`` stays fast.
 COMMAND_MODULES = (
     "gcs.cmd_map", "gcs.cmd_plan", "gcs.cmd_compare", "gcs.cmd_sim", "gcs.cmd_fly", "gcs.cmd_gcs",
+    "gcs.cmd_fleet",
 )
 
 USER_ERRORS: tuple[type[BaseException], ...] = (
