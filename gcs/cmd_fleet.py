@@ -1,11 +1,14 @@
-"""``skyway fleet plan`` and ``skyway fleet compare``: plan a fleet's orders (docs/fleet.md).
+"""``skyway fleet plan``, ``fleet compare`` and ``fleet run``: plan a fleet's orders, and fly
+them (docs/fleet.md).
 
 ``fleet plan`` reads a fleet file and an order stream (a file, or standard input with
 ``--orders -``), plans with one strategy and prints the fleet plan JSON (``--json``) or a
 table per drone and per order. ``fleet compare`` plans the same orders with every strategy
 (or those named) and prints delivered, mean and p95 delivery time, makespan, pad utilisation
-and planning time. Orders that are malformed or that no drone can serve are rejected with
-their reason while the rest are planned; a bad map, fleet or drone file exits 2 naming it.
+and planning time. ``fleet run`` plans with one strategy and flies every drone's legs at once
+(``gcs.fleet_run``), then prints each drone's outcome and a summary. Orders that are malformed
+or that no drone can serve are rejected with their reason while the rest are planned; a bad
+map, fleet or drone file exits 2 naming it.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from typing import Any
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
-    """Add ``skyway fleet plan`` and ``skyway fleet compare``."""
+    """Add ``skyway fleet plan``, ``skyway fleet compare`` and ``skyway fleet run``."""
     from gcs.cmd_map import add_network_options
 
     top = sub.add_parser("fleet", help="plan orders for a fleet of drones that share pads")
@@ -26,6 +29,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     for name, helptext, func in (
         ("plan", "assign orders to drones and plan their legs", cmd_plan),
         ("compare", "plan the same orders with each fleet strategy", cmd_compare),
+        ("run", "plan the orders, then fly every drone's legs at once", cmd_run),
     ):
         p = fsub.add_parser(name, parents=[common], help=helptext)
         add_network_options(p)
@@ -34,9 +38,15 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
                        help="orders as JSON Lines ('-': standard input)")
         p.add_argument("--planner", default=None, metavar="NAME",
                        help="single-delivery back-end for legs with stops (default mixed)")
-        if name == "plan":
+        if name in ("plan", "run"):
             p.add_argument("--strategy", default=None, metavar="NAME",
                            help="fleet strategy: greedy (default), batch, seed")
+        if name == "run":
+            from gcs.cliutil import speedup_value
+
+            p.add_argument("--speedup", type=speedup_value, default=None, metavar="K|max",
+                           help="playback speed: max (default with only sim vehicles) or K "
+                                "times real time (default 1 with other vehicles)")
         else:
             p.add_argument("--strategies", default=None, metavar="A,B",
                            help="comma-separated strategies (default: all)")
@@ -101,6 +111,15 @@ def cmd_plan(args: argparse.Namespace) -> int:
     else:
         _print_plan(fp, loaded[1])
     return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Plan with one strategy, then fly the plan; exit 4 when any assigned order is not
+    delivered."""
+    from gcs.fleet_cli import run_and_report
+
+    return run_and_report(args, _load(args), lambda strategy, loaded: _run(args, strategy,
+                                                                          loaded))
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
