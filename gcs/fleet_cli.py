@@ -21,7 +21,7 @@ def run_and_report(args: argparse.Namespace, loaded: tuple[Any, ...],
     """Plan (``plan(strategy, loaded)``), fly with ``gcs.fleet_run.run_fleet``, report."""
     from gcs.cliutil import EXIT_ABORTED, EXIT_OK, UsageError
     from gcs.fleet_run import in_process, run_fleet
-    from gcs.flightlog import FlightLog, flights_dir, new_flight_id
+    from gcs.flightlog import FlightLog, data_dir, flights_dir, new_flight_id
     from planners.fleet import DEFAULT_STRATEGY
 
     graph, drones = loaded[0], loaded[1]
@@ -44,8 +44,8 @@ def run_and_report(args: argparse.Namespace, loaded: tuple[Any, ...],
             msg = f"--fleet: drone {d.id!r}: unknown vehicle {d.vehicle!r} (sim, mavlink:, tello:)"
             raise UsageError(msg)
     fp = plan(args.strategy or DEFAULT_STRATEGY, loaded)
-    folder = flights_dir()
-    log = FlightLog(folder / f"{new_flight_id('fleet', fp.strategy)}.jsonl")
+    folder = flights_dir()  # each drone's flight log, with the single flights
+    log = FlightLog(data_dir() / "fleets" / f"{new_flight_id('fleet', fp.strategy)}.jsonl")
     try:
         res = run_fleet(graph, drones, fp, speedup=speedup, planner=args.planner,
                         flights=folder, fleet_log=log)
@@ -56,7 +56,7 @@ def run_and_report(args: argparse.Namespace, loaded: tuple[Any, ...],
         log.close()
     summary = res.summary()
     if args.json:
-        print(json.dumps({k: v for k, v in summary.items() if k != "landed"}))
+        print(json.dumps(summary))
     else:
         _print(res, summary)
     return EXIT_ABORTED if res.aborted or summary["undelivered"] else EXIT_OK
@@ -81,10 +81,11 @@ def _print(res: Any, s: dict[str, Any]) -> None:
                       "-" if g.touchdown_s is None else f"{g.touchdown_s:.1f}",
                       g.outcome if not g.reason else f"{g.outcome}: {g.reason}")
     console.print(t)
-    console.print(
-        f"{s['delivered']}/{s['orders_assigned']} assigned orders delivered; "
-        f"{s['touchdowns']} touchdowns, flown {s['touchdown_late_mean_s']:+.1f} s from the plan "
-        f"on average (latest {s['touchdown_late_max_s']:+.1f} s); "
-        f"replanned: {', '.join(s['replanned']) or 'none'}; "
-        f"reservation changes {s['reservation_changes']}; "
-        f"reservation conflicts as flown: {s['conflicts']}; fleet log {s['fleet_log']}")
+    print(f"{s['delivered']}/{s['orders_assigned']} assigned orders delivered")
+    print(f"{s['touchdowns']} touchdowns flown {s['touchdown_late_mean_s']:+.1f} s from the plan "
+          f"on average (latest {s['touchdown_late_max_s']:+.1f} s, earliest "
+          f"{-s['touchdown_early_max_s']:+.1f} s)")
+    print(f"replanned: {', '.join(s['replanned']) or 'none'}; "
+          f"reservation changes: {s['reservation_changes']}")
+    print(f"reservation conflicts as flown: {s['conflicts']}")
+    print(f"fleet log {s['fleet_log']}")

@@ -37,6 +37,9 @@ from planners.fleet_model import Drone, FleetPlan, Leg
 from planners.plan import Request
 
 LATE_TOL_S = 0.5  # a lift-off later than this against its booking moves the bookings
+# A flown touchdown comes up to about a second before the plan's (and lift-offs later than
+# booked): a drone checking its landings keeps this much clear before each.
+GUARD_S = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,9 +141,12 @@ class _Ctx:
     replanned: set[str] = field(default_factory=set)
     changes: int = 0
     options: Any = None
+    coordinate: bool = True
 
     def notify(self, others: list[str], why: str) -> None:
         """Tell the drones whose bookings clash now: one in the air gets the pad busy."""
+        if not self.coordinate:
+            return
         for did in others:
             self.replanned.add(did)
             self.log({"kind": "clash", "drone": did, "why": why, "t": round(self.now(), 3)})
@@ -161,13 +167,15 @@ async def fly_fleet(
     graph: Any, drones: list[Drone], fp: FleetPlan, vehicles: Mapping[str, Vehicle], *,
     planner: str = "mixed", hold: Mapping[str, float] | None = None,
     flights: Path | None = None, fleet_log: FlightLog | None = None,
-    time_scale: float = 1.0, connect_timeout_s: float = 10.0,
+    time_scale: float = 1.0, connect_timeout_s: float = 10.0, coordinate: bool = True,
 ) -> FleetRun:
     """Fly ``fp`` with one vehicle per drone (connected here, closed at the end).
 
     ``hold``: drone id -> the fleet time before which that drone cannot lift off (it is
     late: a later ready than planned). ``flights``: where each drone's flight log goes
     (None: no logs). ``time_scale``: vehicle seconds per loop second (1 on a virtual loop).
+    ``coordinate`` False: each drone flies its plan as given, whatever the others do (a
+    baseline, to see the conflicts that moving the bookings avoids).
     """
     from gcs.runner import RunnerOptions
 
@@ -190,7 +198,7 @@ async def fly_fleet(
     starts = {d.id: (d.start, d.ready_s) for d in drones}
     book = LiveBook(fp, slots, busy, starts, log=lambda r: log(r))
     ctx = _Ctx(graph=graph, planner=planner, book=book, flown=Flown(), now=now, log=log,
-               options=RunnerOptions())
+               options=RunnerOptions(), coordinate=coordinate)
     log({"kind": "fleet_start", "strategy": fp.strategy, "drones": [d.id for d in drones]})
     for a in fp.assignments:
         log({"kind": "assignment", "order": a.order, "drone": a.drone,
@@ -228,9 +236,10 @@ def _is_last_leg(legs: list[tuple[str | None, Leg]], g: LegFlown) -> bool:
 
 
 def _landings(leg: Leg, stay_t1: float) -> list[tuple[str, float, float]]:
-    """Where a leg lands: its stops, and its touchdown until ``stay_t1`` (its next lift-off)."""
-    out = [(s.node, s.arrive_s, s.depart_s) for s in leg.plan.stops]
-    out.append((leg.destination, leg.touchdown_s, max(stay_t1, leg.touchdown_s)))
+    """Where a leg lands: its stops, and its touchdown until ``stay_t1`` (its next lift-off),
+    each from ``GUARD_S`` before."""
+    out = [(s.node, s.arrive_s - GUARD_S, s.depart_s) for s in leg.plan.stops]
+    out.append((leg.destination, leg.touchdown_s - GUARD_S, max(stay_t1, leg.touchdown_s)))
     return out
 
 
@@ -288,7 +297,8 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
     for _ in range(20):
         delay = max(ctx.now() - leg.depart_s, 0.0)
         cand = shifted(leg, delay) if delay > LATE_TOL_S else leg
-        turn = ctx.book.next_free(did, _landings(cand, stay_end + max(delay, 0.0)))
+        turn = (ctx.book.next_free(did, _landings(cand, stay_end + max(delay, 0.0)))
+                if ctx.coordinate else None)
         if turn is None or turn <= 1e-6:
             leg = cand
             break
@@ -342,6 +352,7 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
         runner.subscribe(log_writer(log))
     ctx.runners[did] = runner
     ctx.leg_of[did] = k
+    ctx.flown.lift(did, t_off)  # off the pad from the take-off command on
     try:
         res = await runner.run()
     except MissionError as exc:
@@ -385,7 +396,8 @@ def open_vehicles(graph: Any, drones: list[Drone], *, speedup: float = 1.0,
 def run_fleet(graph: Any, drones: list[Drone], fp: FleetPlan, *, speedup: float | None,
               planner: str = "mixed", hold: Mapping[str, float] | None = None,
               flights: Path | None = None, fleet_log: FlightLog | None = None,
-              headwind: Mapping[str, float] | None = None) -> FleetRun:
+              headwind: Mapping[str, float] | None = None,
+              coordinate: bool = True) -> FleetRun:
     """Fly ``fp``: all-``sim`` fleets on a virtual-time loop at ``speedup`` (None: max),
     others on an ordinary loop at ``speedup`` times real time (a number then).
 
@@ -400,7 +412,8 @@ def run_fleet(graph: Any, drones: list[Drone], fp: FleetPlan, *, speedup: float 
         if v is not None and hasattr(v, "drain_factor"):
             v.drain_factor = factor
     coro = fly_fleet(graph, drones, fp, vehicles, planner=planner, hold=hold, flights=flights,
-                     fleet_log=fleet_log, time_scale=1.0 if sims else (speedup or 1.0))
+                     fleet_log=fleet_log, time_scale=1.0 if sims else (speedup or 1.0),
+                     coordinate=coordinate)
     if sims:
         from gcs.simtime import run_virtual
 
