@@ -55,7 +55,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 def _load(args: argparse.Namespace) -> tuple[Any, list[Any], list[Any], list[Any], int]:
     """The network, drones, orders, rejected lines and order-line count named by ``args``."""
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from gcs.cmd_map import load_city
     from maps.network import build_network, without_chargers
     from planners.energy import DEFAULT_PROFILE, load_profile
@@ -88,7 +88,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, list[Any], list[Any], list[Any
 
 
 def _run(args: argparse.Namespace, strategy: str, loaded: tuple[Any, ...]) -> Any:
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from planners.fleet import plan_fleet
     from planners.fleet_model import FleetError
 
@@ -124,7 +124,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     """Plan the same orders with each strategy; print a table (or JSON) of their figures."""
-    from gcs.cli import UsageError
+    from gcs.cliutil import UsageError
     from planners.fleet import strategies, summarise
 
     known = [s.name for s in strategies()]
