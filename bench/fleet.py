@@ -9,7 +9,15 @@ strategy plans the same stream; printed per strategy: delivered, mean and p95 de
 find none: no pad over its slots, no busy window met, every landed interval reserved, legs
 joined in place, time and SoC).
 
+Flown (``--fly-drones``, default 10, ``--fly-orders``, default 50, over ``--fly-hours``,
+default 0.5): a second seeded stream planned with greedy and flown with ``skyway fleet run``'s
+machinery on ``sim`` vehicles at max speed (``gcs.fleet_run.run_fleet``): orders delivered of
+those assigned, touchdowns flown against the plan, drones that replanned, the reservation
+conflicts as flown (landed intervals over a pad's slots: must be 0) and the wall time.
+``--fly-only`` skips the strategy comparison.
+
     .venv/bin/python bench/fleet.py [--drones 20] [--orders 500] [--hours 2] [--seed 1]
+    .venv/bin/python bench/fleet.py --fly-only [--fly-drones 10] [--fly-orders 50]
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ import argparse
 import json
 import random
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +67,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--planner", default="mixed")
     ap.add_argument("--strategies", default=None, help="comma-separated (default: all)")
+    ap.add_argument("--fly-drones", type=int, default=10)
+    ap.add_argument("--fly-orders", type=int, default=50)
+    ap.add_argument("--fly-hours", type=float, default=0.5)
+    ap.add_argument("--fly-only", action="store_true", help="only the flown figure")
     args = ap.parse_args()
 
     city = load_map("sydney-cbd")
@@ -72,6 +85,8 @@ def main() -> None:
     checker_drones = [{"id": d.id, "start": d.start, "soc": d.soc, "ready_s": d.ready_s,
                        "profile": d.profile} for d in drones]
     names = [s.name for s in strategies()]
+    if args.fly_only:
+        names = []
     if args.strategies:
         names = [n.strip() for n in args.strategies.split(",")]
     print(f"sydney-cbd: {graph.number_of_nodes()} rooftops, {args.drones} drones "
@@ -93,6 +108,37 @@ def main() -> None:
               f"{s.ms_per_order * 50 / 1e3:>9.2f} {len(bad):>10}")
         for v in bad[:5]:
             print(f"    violation: {v}")
+    fly(graph, nodes, free, profile, args)
+
+
+def fly(graph: Any, nodes: list[str], free: list[str], profile: Any,
+        args: argparse.Namespace) -> None:
+    """Plan a smaller stream with greedy and fly it on ``sim`` at max speed; print the figure."""
+    from gcs.fleet_run import planning_drones, run_fleet
+
+    sub = argparse.Namespace(seed=args.seed, drones=args.fly_drones, orders=args.fly_orders,
+                             hours=args.fly_hours)
+    fleet, lines = stream(nodes, free, sub)
+    drones = parse_fleet(fleet, set(nodes), profile)
+    orders, rejected, count = parse_orders(lines, graph)
+    fp = plan_fleet(graph, planning_drones(drones), orders, strategy="greedy",
+                    planner=args.planner, rejected=rejected, order_lines=count)
+    t0 = time.perf_counter()
+    res = run_fleet(graph, drones, fp, speedup=None, planner=args.planner)
+    wall = time.perf_counter() - t0
+    s = res.summary()
+    print()
+    print(f"flown: {args.fly_drones} drones, {count} orders over {args.fly_hours:g} h on sim at "
+          f"max speed (greedy plan, makespan {fp.makespan_s:.0f} s)")
+    print(f"  delivered {s['delivered']}/{s['orders_assigned']} assigned "
+          f"({fp.delivered} planned of {count}); {s['touchdowns']} touchdowns flown "
+          f"{s['touchdown_late_mean_s']:+.2f} s from the plan on average "
+          f"(latest {s['touchdown_late_max_s']:+.2f} s, earliest "
+          f"{-s['touchdown_early_max_s']:+.2f} s)")
+    print(f"  replanned: {len(s['replanned'])} drones; reservation changes "
+          f"{s['reservation_changes']}; reservation conflicts as flown: {s['conflicts']}")
+    print(f"  wall {wall:.1f} s for {fp.makespan_s:.0f} fleet seconds "
+          f"({fp.makespan_s / wall:.0f}x real time)")
 
 
 if __name__ == "__main__":

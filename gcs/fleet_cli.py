@@ -20,7 +20,7 @@ def run_and_report(args: argparse.Namespace, loaded: tuple[Any, ...],
                    plan: Callable[[str, tuple[Any, ...]], Any]) -> int:
     """Plan (``plan(strategy, loaded)``), fly with ``gcs.fleet_run.run_fleet``, report."""
     from gcs.cliutil import EXIT_ABORTED, EXIT_OK, UsageError
-    from gcs.fleet_run import in_process, run_fleet
+    from gcs.fleet_run import in_process, planning_drones, run_fleet
     from gcs.flightlog import FlightLog, data_dir, flights_dir, new_flight_id
     from planners.fleet import DEFAULT_STRATEGY
 
@@ -43,7 +43,9 @@ def run_and_report(args: argparse.Namespace, loaded: tuple[Any, ...],
         if scheme not in ("sim", "mavlink", "tello"):
             msg = f"--fleet: drone {d.id!r}: unknown vehicle {d.vehicle!r} (sim, mavlink:, tello:)"
             raise UsageError(msg)
-    fp = plan(args.strategy or DEFAULT_STRATEGY, loaded)
+    # Planned with the reserve the runners keep in flight; flown with the drones' own profiles.
+    fp = plan(args.strategy or DEFAULT_STRATEGY,
+              (loaded[0], planning_drones(list(drones)), *loaded[2:]))
     folder = flights_dir()  # each drone's flight log, with the single flights
     log = FlightLog(data_dir() / "fleets" / f"{new_flight_id('fleet', fp.strategy)}.jsonl")
     try:

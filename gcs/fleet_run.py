@@ -40,6 +40,8 @@ LATE_TOL_S = 0.5  # a lift-off later than this against its booking moves the boo
 # A flown touchdown comes up to about a second before the plan's (and lift-offs later than
 # booked): a drone checking its landings keeps this much clear before each.
 GUARD_S = 2.0
+SOC_TOL = 0.02  # a lift-off SoC this far below the plan's is charged up first, on a charger
+MAX_CHARGE_WAIT_S = 1800.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -243,6 +245,29 @@ def _landings(leg: Leg, stay_t1: float) -> list[tuple[str, float, float]]:
     return out
 
 
+async def _charge_deficit(ctx: _Ctx, did: str, leg: Leg, vehicle: Vehicle) -> float:
+    """On a charger, wait until the vehicle has the SoC the leg was planned to lift off with
+    (the legs before cost a little more than planned: lift-off, landing, turns); the seconds
+    waited. Elsewhere the leg is flown with what there is, and the runner replans if needed."""
+    tel = vehicle.telemetry
+    pad = ctx.graph.nodes[leg.source].get("pad")
+    if tel is None or tel.soc >= leg.soc - SOC_TOL or pad is None or not pad.charger:
+        return 0.0
+    if not getattr(vehicle, "can_charge", False):
+        return 0.0
+    t0 = ctx.now()
+    while ctx.now() - t0 < MAX_CHARGE_WAIT_S:
+        tel = vehicle.telemetry
+        if tel is None or tel.soc >= leg.soc - SOC_TOL / 4:
+            break
+        await asyncio.sleep(1.0)
+    waited = ctx.now() - t0
+    ctx.log({"kind": "charge_deficit", "drone": did, "at": leg.source,
+             "wait_s": round(waited, 3), "soc": round(tel.soc if tel else math.nan, 4),
+             "planned_soc": round(leg.soc, 4)})
+    return waited
+
+
 async def _sleep_until(ctx: _Ctx, t: float) -> None:
     while ctx.now() < t - 1e-9:
         await asyncio.sleep(t - ctx.now())
@@ -292,7 +317,7 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
     await _sleep_until(ctx, max(leg.depart_s, hold or 0.0))
     # Lift off late (held, or landed late): the leg is flown from now, and before lifting off
     # the drone waits its turn while a pad it would land on is taken by another's booking.
-    waited = 0.0
+    waited = await _charge_deficit(ctx, did, leg, vehicle)
     stay_end = legs[k + 1][1].depart_s if k + 1 < len(legs) else 1e7
     for _ in range(20):
         delay = max(ctx.now() - leg.depart_s, 0.0)
@@ -366,6 +391,21 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
     return LegFlown(oid, leg.source, leg.destination, planned.depart_s, t_off,
                     planned.touchdown_s, touchdown[0] if touchdown else None,
                     res.outcome, res.reason, res.replans, waited)
+
+
+def planning_drones(drones: list[Drone], margin: float | None = None) -> list[Drone]:
+    """``drones`` with the reserve the runner keeps in flight (``RunnerOptions.reserve_margin``
+    over the profile's reserve, ``gcs.decide.planning_profile``): what a fleet plan that is
+    to be flown is planned with. A plan to the bare reserve lands with nothing for what the
+    energy model leaves out (lift-off, landing, turns), and its runner would divert to charge.
+    """
+    import dataclasses
+
+    from gcs.decide import planning_profile
+    from gcs.runner import RunnerOptions
+
+    m = RunnerOptions().reserve_margin if margin is None else margin
+    return [dataclasses.replace(d, profile=planning_profile(d.profile, m)) for d in drones]
 
 
 def in_process(url: str) -> bool:

@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 
 from gcs.cli import main
-from gcs.fleet_run import run_fleet
+from gcs.fleet_run import planning_drones, run_fleet
 from maps import build_network, load_map, synth_geojson
 from planners.energy import DEFAULT_PROFILE, load_profile
 from planners.fleet import plan_fleet
@@ -137,7 +137,7 @@ def test_the_same_run_twice_is_identical(graph: Any, city: tuple[Path, list[str]
     for k in range(6):
         a, b = rng.sample(ids, 2)
         orders.append(Order(f"o{k}", a, b, 1.0, round(rng.uniform(0, 200), 1), line=k + 1))
-    fp = plan_fleet(graph, drones, orders, strategy="greedy")
+    fp = plan_fleet(graph, planning_drones(drones), orders, strategy="greedy")
     one = run_fleet(graph, drones, fp, speedup=None, hold={"d0": 60.0})
     two = run_fleet(graph, drones, fp, speedup=None, hold={"d0": 60.0})
     assert one.delivered and one.conflicts == []
@@ -157,7 +157,7 @@ def _late_pair(graph: Any) -> tuple[list[Drone], list[Order], str]:
 
 def test_a_late_drone_makes_the_next_one_wait_its_turn(graph: Any) -> None:
     drones, orders, x = _late_pair(graph)
-    fp = plan_fleet(graph, drones, orders, strategy="greedy")
+    fp = plan_fleet(graph, planning_drones(drones), orders, strategy="greedy")
     plan_b = next(a for a in fp.assignments if a.drone == "b").legs[-1]
     assert plan_b.destination == x and plan_b.touchdown_s < 60.0  # b planned to land early
     res = run_fleet(graph, drones, fp, speedup=None, hold={"a": 200.0})
@@ -174,7 +174,7 @@ def test_a_late_drone_makes_the_next_one_wait_its_turn(graph: Any) -> None:
 
 def test_without_coordination_the_flown_check_finds_the_clash(graph: Any) -> None:
     drones, orders, x = _late_pair(graph)
-    fp = plan_fleet(graph, drones, orders, strategy="greedy")
+    fp = plan_fleet(graph, planning_drones(drones), orders, strategy="greedy")
     res = run_fleet(graph, drones, fp, speedup=None, hold={"a": 200.0}, coordinate=False)
     assert [c["pad"] for c in res.conflicts] == [x]
     assert res.conflicts[0]["drones"] == ["a", "b"]
