@@ -245,6 +245,20 @@ def _landings(leg: Leg, stay_t1: float) -> list[tuple[str, float, float]]:
     return out
 
 
+def _deficit_s(ctx: _Ctx, drone: Drone, leg: Leg, vehicle: Vehicle) -> float:
+    """Seconds of charging on ``leg``'s source until the vehicle has the SoC ``leg`` was
+    planned to lift off with (0: it has it, or the pad does not charge)."""
+    from planners.energy import charge_time
+
+    tel = vehicle.telemetry
+    pad = ctx.graph.nodes[leg.source].get("pad")
+    if (tel is None or tel.soc >= leg.soc - SOC_TOL or pad is None or not pad.charger
+            or not getattr(vehicle, "can_charge", False)):
+        return 0.0
+    rate = pad.charge_per_s or drone.profile.charge_per_s
+    return charge_time(drone.profile, tel.soc, leg.soc, rate)
+
+
 async def _charge_deficit(ctx: _Ctx, did: str, leg: Leg, vehicle: Vehicle) -> float:
     """On a charger, wait until the vehicle has the SoC the leg was planned to lift off with
     (the legs before cost a little more than planned: lift-off, landing, turns); the seconds
@@ -388,6 +402,14 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
         ctx.runners.pop(did, None)
     if not res.delivered:
         ctx.book.ended(did, k, res.node, ctx.now(), res.reason)
+    elif k + 1 < len(legs):
+        # Landed with less SoC than the next leg needs: say at once how long it will stay.
+        nxt = legs[k + 1][1]
+        ready = max(nxt.depart_s, ctx.now() + _deficit_s(ctx, drone, nxt, vehicle))
+        if ready > nxt.depart_s + LATE_TOL_S:
+            late = ctx.book.stays_until(did, k + 1, ready, f"charges until {ready:.1f} s "
+                                        "for its next leg")
+            ctx.notify(late, f"{did} stays on {nxt.source} until {ready:.1f} s")
     return LegFlown(oid, leg.source, leg.destination, planned.depart_s, t_off,
                     planned.touchdown_s, touchdown[0] if touchdown else None,
                     res.outcome, res.reason, res.replans, waited)

@@ -214,3 +214,42 @@ def test_bad_speedup_and_strategy_exit_2(tmp_path: Path, city: tuple[Path, list[
     assert bad.value.code == 2
     assert main([*base, "--strategy", "nope"]) == 2
     assert main([*base[:-2], "--orders", str(tmp_path / "missing.jsonl")]) == 2
+
+
+def _windy_trio(graph: Any) -> tuple[list[Drone], list[Order], str]:
+    """Drone a carries X -> Z (the farthest pad) and Z -> W from 100 s; drone b carries a
+    parcel to Z, landing there just after a has left it (one slot)."""
+    import networkx as nx
+
+    prof = load_profile(DEFAULT_PROFILE)
+    x = sorted(graph.nodes)[0]
+    dist = nx.single_source_dijkstra_path_length(graph, x, weight="length")
+    far = sorted(dist, key=lambda n: (dist[n], n))
+    z, w = far[-1], far[len(far) // 2]
+    y = sorted(graph.neighbors(z), key=lambda n: (graph[z][n]["length"], n))[0]
+    drones = [Drone("a", prof, x, soc=0.9), Drone("b", prof, y)]
+    orders = [Order("o0", x, z, 2.0, 0.0, line=1), Order("o1", z, w, 1.0, 100.0, line=2),
+              Order("o2", y, z, 1.0, 105.0, line=3)]
+    return drones, orders, z
+
+
+@pytest.mark.parametrize("coordinate", [True, False])
+def test_a_headwind_makes_a_late_and_b_replans(graph: Any, coordinate: bool) -> None:
+    drones, orders, z = _windy_trio(graph)
+    fp = plan_fleet(graph, planning_drones(drones), orders, strategy="greedy")
+    planned = {(a.drone, a.order): a.legs[-1] for a in fp.assignments}
+    assert planned[("b", "o2")].touchdown_s - planned[("a", "o1")].depart_s < 20.0
+    res = run_fleet(graph, drones, fp, speedup=None, headwind={"a": 2.0},
+                    coordinate=coordinate)
+    assert sorted(res.delivered) == ["o0", "o1", "o2"]
+    a_legs, b_legs = res.drones[0].legs, res.drones[1].legs
+    assert a_legs[0].replans >= 1  # the headwind: a replanned in the air
+    assert a_legs[1].depart_s > planned[("a", "o1")].depart_s + 10.0  # and left Z late
+    landed = [iv.to_json() for iv in res.flown.intervals]
+    a_off = next(iv["t1"] for iv in landed if iv["pad"] == z and iv["drone"] == "a")
+    b_on = next(iv["t0"] for iv in landed if iv["pad"] == z and iv["drone"] == "b")
+    if coordinate:
+        assert "b" in res.replanned and b_legs[0].waited_s > 0.0
+        assert res.conflicts == [] and b_on >= a_off
+    else:  # flown as planned, b lands on a one-slot pad that a still holds
+        assert [c["pad"] for c in res.conflicts] == [z] and b_on < a_off
