@@ -144,6 +144,7 @@ class _Ctx:
     changes: int = 0
     options: Any = None
     coordinate: bool = True
+    time_scale: float = 1.0  # fleet seconds per loop second
 
     def notify(self, others: list[str], why: str) -> None:
         """Tell the drones whose bookings clash now: one in the air gets the pad busy."""
@@ -200,7 +201,7 @@ async def fly_fleet(
     starts = {d.id: (d.start, d.ready_s) for d in drones}
     book = LiveBook(fp, slots, busy, starts, log=lambda r: log(r))
     ctx = _Ctx(graph=graph, planner=planner, book=book, flown=Flown(), now=now, log=log,
-               options=RunnerOptions(), coordinate=coordinate)
+               options=RunnerOptions(), coordinate=coordinate, time_scale=time_scale)
     log({"kind": "fleet_start", "strategy": fp.strategy, "drones": [d.id for d in drones]})
     for a in fp.assignments:
         log({"kind": "assignment", "order": a.order, "drone": a.drone,
@@ -274,7 +275,7 @@ async def _charge_deficit(ctx: _Ctx, did: str, leg: Leg, vehicle: Vehicle) -> fl
         tel = vehicle.telemetry
         if tel is None or tel.soc >= leg.soc - SOC_TOL / 4:
             break
-        await asyncio.sleep(1.0)
+        await asyncio.sleep(1.0 / ctx.time_scale)
     waited = ctx.now() - t0
     ctx.log({"kind": "charge_deficit", "drone": did, "at": leg.source,
              "wait_s": round(waited, 3), "soc": round(tel.soc if tel else math.nan, 4),
@@ -284,7 +285,7 @@ async def _charge_deficit(ctx: _Ctx, did: str, leg: Leg, vehicle: Vehicle) -> fl
 
 async def _sleep_until(ctx: _Ctx, t: float) -> None:
     while ctx.now() < t - 1e-9:
-        await asyncio.sleep(t - ctx.now())
+        await asyncio.sleep((t - ctx.now()) / ctx.time_scale)
 
 
 async def _fly_drone(ctx: _Ctx, drone: Drone, legs: list[tuple[str | None, Leg]],

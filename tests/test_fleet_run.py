@@ -253,3 +253,46 @@ def test_a_headwind_makes_a_late_and_b_replans(graph: Any, coordinate: bool) -> 
         assert res.conflicts == [] and b_on >= a_off
     else:  # flown as planned, b lands on a one-slot pad that a still holds
         assert [c["pad"] for c in res.conflicts] == [z] and b_on < a_off
+
+
+def test_two_loopback_mavlink_simulators_fly_a_fleet(graph: Any) -> None:
+    """Two drones on the loopback MAVLink simulator (real UDP on 127.0.0.1, pymavlink), in
+    real time at 20x: both orders delivered, no pad conflict as flown."""
+    from gcs.cmd_fly import vehicle_options
+
+    try:
+        from links.mavsim import MavSim
+    except ImportError as exc:  # the simulator is being reworked elsewhere
+        pytest.skip(f"links.mavsim unavailable: {exc}")
+    speedup = 20.0
+    prof = load_profile(DEFAULT_PROFILE)
+    x = sorted(graph.nodes)[0]
+    y, z = sorted(graph.neighbors(x), key=lambda n: (graph[x][n]["length"], n))[:2]
+    sims = []
+    try:
+        for start in (x, y):
+            opts = vehicle_options(graph, prof, start, speedup=speedup)
+            sims.append(MavSim("udpin:127.0.0.1:0", profile=prof, pads=opts.pads,
+                               origin=opts.origin, start=opts.start, speedup=speedup,
+                               ready_after_s=1.0).start())
+    except TypeError as exc:
+        for s in sims:
+            s.stop()
+        pytest.skip(f"links.mavsim.MavSim changed: {exc}")
+    try:
+        drones = [Drone("a", prof, x, vehicle=sims[0].url),
+                  Drone("b", prof, y, vehicle=sims[1].url)]
+        orders = [Order("o0", x, z, 1.0, 0.0, line=1), Order("o1", y, x, 1.0, 5.0, line=2)]
+        fp = plan_fleet(graph, planning_drones(drones), orders, strategy="greedy")
+        with pytest.raises(ValueError, match="--speedup max needs every drone"):
+            run_fleet(graph, drones, fp, speedup=None)
+        res = run_fleet(graph, drones, fp, speedup=speedup)
+    finally:
+        for s in sims:
+            s.stop()
+    assert sorted(res.delivered) == ["o0", "o1"], [d.to_json() for d in res.drones]
+    assert res.conflicts == []
+    for d in res.drones:
+        for g in d.legs:
+            assert g.touchdown_s is not None
+            assert abs(g.touchdown_s - g.planned_touchdown_s) < 10.0, g
