@@ -37,9 +37,10 @@ from planners.fleet_model import Drone, FleetPlan, Leg
 from planners.plan import Request
 
 LATE_TOL_S = 0.5  # a lift-off later than this against its booking moves the bookings
-# A flown touchdown comes up to about a second before the plan's (and lift-offs later than
-# booked): a drone checking its landings keeps this much clear before each.
-GUARD_S = 2.0
+# A flown touchdown comes up to about a second before the plan's, and a lift-off from a
+# charging stop a few seconds after it (the runner charges by the reported SoC): a drone
+# checking its landings before it lifts off keeps this much clear before each.
+GUARD_S = 5.0
 SOC_TOL = 0.02  # a lift-off SoC this far below the plan's is charged up first, on a charger
 MAX_CHARGE_WAIT_S = 1800.0
 
@@ -239,10 +240,17 @@ def _is_last_leg(legs: list[tuple[str | None, Leg]], g: LegFlown) -> bool:
 
 
 def _landings(leg: Leg, stay_t1: float) -> list[tuple[str, float, float]]:
-    """Where a leg lands: its stops, and its touchdown until ``stay_t1`` (its next lift-off),
-    each from ``GUARD_S`` before."""
-    out = [(s.node, s.arrive_s - GUARD_S, s.depart_s) for s in leg.plan.stops]
-    out.append((leg.destination, leg.touchdown_s - GUARD_S, max(stay_t1, leg.touchdown_s)))
+    """Where a leg lands: its stops, and its touchdown until ``stay_t1`` (its next lift-off).
+
+    Each from ``GUARD_S`` before, and, after a charging stop, from as much earlier as that
+    charging lasts: a drone that lifts off with more SoC than planned charges less on the
+    way and lands early."""
+    out = []
+    early = GUARD_S
+    for s in leg.plan.stops:
+        out.append((s.node, s.arrive_s - early, s.depart_s))
+        early += s.charge_s
+    out.append((leg.destination, leg.touchdown_s - early, max(stay_t1, leg.touchdown_s)))
     return out
 
 
@@ -281,6 +289,19 @@ async def _charge_deficit(ctx: _Ctx, did: str, leg: Leg, vehicle: Vehicle) -> fl
              "wait_s": round(waited, 3), "soc": round(tel.soc if tel else math.nan, 4),
              "planned_soc": round(leg.soc, 4)})
     return waited
+
+
+async def _watch_lift_off(ctx: _Ctx, did: str, vehicle: Vehicle) -> None:
+    """Record the moment a drone landed at a stop leaves the ground (the runner reports the
+    next leg only once the climb is done)."""
+    from links.vehicle import LandedState
+
+    while True:
+        await asyncio.sleep(0.1 / ctx.time_scale)
+        tel = vehicle.telemetry
+        if tel is not None and tel.landed != LandedState.ON_GROUND:
+            ctx.flown.lift(did, ctx.now())
+            return
 
 
 async def _sleep_until(ctx: _Ctx, t: float) -> None:
@@ -361,6 +382,7 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
     runner = MissionRunner(vehicle, ctx.graph, drone.profile, leg.plan, request,
                            planner=ctx.planner, options=ctx.options)
     touchdown: list[float] = []
+    watch: list[asyncio.Future[None]] = []
 
     def on_event(ev: Event) -> None:
         t = ctx.now()
@@ -368,6 +390,7 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
             ctx.flown.lift(did, t)
         elif isinstance(ev, StopReached):
             ctx.flown.land(did, ev.node, t)
+            watch.append(asyncio.ensure_future(_watch_lift_off(ctx, did, vehicle)))
         elif isinstance(ev, Delivered):
             ctx.flown.land(did, ev.node, t)
             touchdown.append(t)
@@ -401,6 +424,8 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
                         planned.touchdown_s, None, "aborted", str(exc), 0, waited)
     finally:
         ctx.runners.pop(did, None)
+        for w in watch:
+            w.cancel()
     if not res.delivered:
         ctx.book.ended(did, k, res.node, ctx.now(), res.reason)
     elif k + 1 < len(legs):
