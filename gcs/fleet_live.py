@@ -107,6 +107,24 @@ class LiveBook:
         self._record("moved", did, f"touched down {late:+.1f} s against the booking", [arrive])
         return self.clashes([arrive], did)
 
+    def stop_reached(self, did: str, k: int, node: str, t: float) -> list[str]:
+        """Drone ``did`` touched down at a stop of leg ``k`` at ``t``: that booking moves by as
+        much as the touchdown is late (a stop it was not booked for is booked from ``t``)."""
+        b = self.drones[did]
+        e = next((x for x in b.stops[k] if x.pad == node and x in self.book.on(node)), None)
+        if e is None:
+            e = self.book.add(node, did, t, t)
+            b.stops[k].append(e)
+            self._record("booked", did, f"landed on {node} off the plan", [e])
+            return self.clashes([e], did)
+        late = t - e.t0
+        if late <= 1e-6:
+            return []
+        e.t0, e.t1 = t, e.t1 + late
+        self.book.version += 1
+        self._record("moved", did, f"touched down on stop {node} {late:+.1f} s late", [e])
+        return self.clashes([e], did)
+
     def stays_until(self, did: str, k: int, t1: float, why: str) -> list[str]:
         """Drone ``did`` stays where it stands (before leg ``k``) at least until ``t1``."""
         stay = self.drones[did].stays[k]

@@ -390,6 +390,9 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
             ctx.flown.lift(did, t)
         elif isinstance(ev, StopReached):
             ctx.flown.land(did, ev.node, t)
+            if ev.node != leg.destination:
+                ctx.notify(ctx.book.stop_reached(did, k, ev.node, t),
+                           f"{did} touched down on stop {ev.node} at {t:.1f} s")
             watch.append(asyncio.ensure_future(_watch_lift_off(ctx, did, vehicle)))
         elif isinstance(ev, Delivered):
             ctx.flown.land(did, ev.node, t)
