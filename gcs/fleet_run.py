@@ -468,14 +468,16 @@ def open_vehicles(graph: Any, drones: list[Drone], *, speedup: float = 1.0,
                   tlogs: Path | None = None) -> dict[str, Vehicle]:
     """One not-yet-connected vehicle per drone, standing on its start with its SoC.
 
-    ``sim`` vehicles run at the loop's rate (a virtual loop is vehicle time); the others at
-    ``speedup`` (the simulators over sockets must have been started at ``speedup``)."""
+    An all-``sim`` fleet runs at the loop's rate (a virtual loop is vehicle time); in a mixed
+    fleet every vehicle runs at ``speedup`` times real time (the simulators over sockets must
+    have been started at ``speedup``)."""
     from gcs.cmd_fly import vehicle_options
     from links import open_vehicle
 
     out: dict[str, Vehicle] = {}
+    virtual = all(in_process(d.vehicle) for d in drones)  # the loop's time is vehicle time
     for d in drones:
-        sim = in_process(d.vehicle)
+        sim = in_process(d.vehicle) and virtual
         tlog = (tlogs / f"{d.id}.tlog" if tlogs is not None and d.vehicle.startswith("mavlink:")
                 else None)
         opts = vehicle_options(graph, d.profile, d.start, soc=d.soc,

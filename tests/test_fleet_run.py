@@ -255,9 +255,11 @@ def test_a_headwind_makes_a_late_and_b_replans(graph: Any, coordinate: bool) -> 
         assert [c["pad"] for c in res.conflicts] == [z] and b_on < a_off
 
 
-def test_two_loopback_mavlink_simulators_fly_a_fleet(graph: Any) -> None:
-    """Two drones on the loopback MAVLink simulator (real UDP on 127.0.0.1, pymavlink), in
-    real time at 20x: both orders delivered, no pad conflict as flown."""
+@pytest.mark.parametrize("second", ["mavlink", "sim"])
+def test_loopback_mavlink_simulators_fly_a_fleet(graph: Any, second: str) -> None:
+    """Two drones on the loopback MAVLink simulator (real UDP on 127.0.0.1, pymavlink), or
+    one and a ``sim`` drone, in real time at 20x: both orders delivered, no pad conflict as
+    flown."""
     from gcs.cmd_fly import vehicle_options
 
     try:
@@ -270,7 +272,7 @@ def test_two_loopback_mavlink_simulators_fly_a_fleet(graph: Any) -> None:
     y, z = sorted(graph.neighbors(x), key=lambda n: (graph[x][n]["length"], n))[:2]
     sims = []
     try:
-        for start in (x, y):
+        for start in (x, y) if second == "mavlink" else (x,):
             opts = vehicle_options(graph, prof, start, speedup=speedup)
             sims.append(MavSim("udpin:127.0.0.1:0", profile=prof, pads=opts.pads,
                                origin=opts.origin, start=opts.start, speedup=speedup,
@@ -281,7 +283,7 @@ def test_two_loopback_mavlink_simulators_fly_a_fleet(graph: Any) -> None:
         pytest.skip(f"links.mavsim.MavSim changed: {exc}")
     try:
         drones = [Drone("a", prof, x, vehicle=sims[0].url),
-                  Drone("b", prof, y, vehicle=sims[1].url)]
+                  Drone("b", prof, y, vehicle=sims[1].url if second == "mavlink" else "sim")]
         orders = [Order("o0", x, z, 1.0, 0.0, line=1), Order("o1", y, x, 1.0, 5.0, line=2)]
         fp = plan_fleet(graph, planning_drones(drones), orders, strategy="greedy")
         with pytest.raises(ValueError, match="--speedup max needs every drone"):
