@@ -482,7 +482,11 @@ def open_vehicles(graph: Any, drones: list[Drone], *, speedup: float = 1.0,
                 else None)
         opts = vehicle_options(graph, d.profile, d.start, soc=d.soc,
                                speedup=1.0 if sim else speedup, tlog=tlog)
-        out[d.id] = open_vehicle(d.vehicle, opts)
+        v = out[d.id] = open_vehicle(d.vehicle, opts)
+        if hasattr(v, "set_mission_pads"):  # Tello EDU: re-centre by the map's mission pads
+            v.set_mission_pads({
+                int(a["mission_pad"]): (float(a["x"]), float(a["y"]), float(a["z"]))
+                for _, a in graph.nodes(data=True) if a.get("mission_pad")})
     return out
 
 

@@ -298,3 +298,26 @@ def test_loopback_mavlink_simulators_fly_a_fleet(graph: Any, second: str) -> Non
         for g in d.legs:
             assert g.touchdown_s is not None
             assert abs(g.touchdown_s - g.planned_touchdown_s) < 10.0, g
+
+
+@pytest.mark.xdist_group("tello")
+def test_a_tello_emulator_and_a_sim_drone_fly_one_fleet_on_the_test_bed() -> None:
+    """The real djitellopy against the Tello SDK emulator over loopback UDP, and a ``sim``
+    drone, in one fleet at 20x on the test bed: both delivered, no pad conflict as flown."""
+    from gcs.sim_tello import emulator_pads
+    from links.tellosim import TelloEmulator
+
+    city = load_map("testbed")
+    tello = load_profile("tello-edu")
+    graph = build_network(city, width_m=tello.width_m, max_range_m=city.max_range_m)
+    mid = next(b.mission_pad for b in city.buildings if b.id == "A")
+    emu = TelloEmulator(host="127.0.0.250", pads=emulator_pads(city), start_pad=mid,
+                        profile="tello-edu", soc=1.0, speedup=20.0, state_hz=10.0)
+    drones = [Drone("t", tello, "A", vehicle=emu.url), Drone("s", tello, "B")]
+    orders = [Order("o0", "A", "H", 0.0, 0.0, line=1), Order("o1", "B", "C", 0.0, 0.0, line=2)]
+    fp = plan_fleet(graph, planning_drones(drones), orders, strategy="greedy")
+    with emu:
+        res = run_fleet(graph, drones, fp, speedup=20.0)
+    assert sorted(res.delivered) == ["o0", "o1"], [d.to_json() for d in res.drones]
+    assert res.conflicts == []
+    assert emu.events == []  # no collision, no landing by itself
