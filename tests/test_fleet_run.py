@@ -321,3 +321,27 @@ def test_a_tello_emulator_and_a_sim_drone_fly_one_fleet_on_the_test_bed() -> Non
     assert sorted(res.delivered) == ["o0", "o1"], [d.to_json() for d in res.drones]
     assert res.conflicts == []
     assert emu.events == []  # no collision, no landing by itself
+
+
+def test_a_drone_that_cannot_go_on_ends_its_schedule_and_frees_its_bookings(
+        graph: Any, tmp_path: Path) -> None:
+    from gcs.flightlog import FlightLog, read_log
+
+    drones, orders, _z = _windy_trio(graph)
+    fp = plan_fleet(graph, planning_drones(drones), orders, strategy="greedy")
+    log = FlightLog(tmp_path / "fleet.jsonl")
+    with log:
+        res = run_fleet(graph, drones, fp, speedup=None, headwind={"a": 4.0},
+                        fleet_log=log, flights=tmp_path / "flights")
+    assert res.aborted and res.delivered == ["o2"]
+    assert res.summary()["undelivered"] == ["o0", "o1"]
+    a_legs = res.drones[0].legs
+    assert a_legs[0].outcome == "aborted" and a_legs[0].reason
+    assert [g.outcome for g in a_legs[1:]] == ["not-flown"]
+    assert res.conflicts == []
+    recs = read_log(log.path)
+    cancelled = [r for r in recs if r["kind"] == "reservation" and r["change"] == "cancelled"]
+    assert cancelled and all(r["drone"] == "a" for r in cancelled)
+    assert recs[-1]["kind"] == "summary" and recs[-1]["delivered"] == 1
+    a_log = read_log(Path(res.drones[0].to_json()["flight_log"]))
+    assert [r["kind"] for r in a_log].count("aborted") == 1
