@@ -254,6 +254,24 @@ def _landings(leg: Leg, stay_t1: float) -> list[tuple[str, float, float]]:
     return out
 
 
+def _inbound(ctx: _Ctx, did: str, pad: str) -> float:
+    """The latest time ``did`` may stay on ``pad`` for a want of its own (charging): until
+    ``GUARD_S`` before a drone in the air is booked to land there (it cannot wait its turn)."""
+    t = ctx.now()
+    book = ctx.book.book
+    cap = book.slots.get(pad, 1)
+    times = []
+    for e in book.on(pad):
+        if e.drone == did or e.drone not in ctx.runners or e.t0 < t:
+            continue
+        # would it find the pad full with this drone still on it?
+        there = sum(1 for o in book.on(pad) if o.drone not in (did, e.drone)
+                    and o.t0 <= e.t0 < max(o.t1, o.t0 + 1e-3))
+        if there + 1 >= cap:
+            times.append(e.t0 - GUARD_S)
+    return max(min(times), t) if times else math.inf
+
+
 def _deficit_s(ctx: _Ctx, drone: Drone, leg: Leg, vehicle: Vehicle) -> float:
     """Seconds of charging on ``leg``'s source until the vehicle has the SoC ``leg`` was
     planned to lift off with (0: it has it, or the pad does not charge)."""
@@ -279,7 +297,8 @@ async def _charge_deficit(ctx: _Ctx, did: str, leg: Leg, vehicle: Vehicle) -> fl
     if not getattr(vehicle, "can_charge", False):
         return 0.0
     t0 = ctx.now()
-    while ctx.now() - t0 < MAX_CHARGE_WAIT_S:
+    until = min(t0 + MAX_CHARGE_WAIT_S, _inbound(ctx, did, leg.source))
+    while ctx.now() < until:
         tel = vehicle.telemetry
         if tel is None or tel.soc >= leg.soc - SOC_TOL / 4:
             break
@@ -434,7 +453,8 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
     elif k + 1 < len(legs):
         # Landed with less SoC than the next leg needs: say at once how long it will stay.
         nxt = legs[k + 1][1]
-        ready = max(nxt.depart_s, ctx.now() + _deficit_s(ctx, drone, nxt, vehicle))
+        ready = max(nxt.depart_s, min(ctx.now() + _deficit_s(ctx, drone, nxt, vehicle),
+                                      _inbound(ctx, did, nxt.source)))
         if ready > nxt.depart_s + LATE_TOL_S:
             late = ctx.book.stays_until(did, k + 1, ready, f"charges until {ready:.1f} s "
                                         "for its next leg")
