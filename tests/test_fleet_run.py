@@ -345,3 +345,12 @@ def test_a_drone_that_cannot_go_on_ends_its_schedule_and_frees_its_bookings(
     assert recs[-1]["kind"] == "summary" and recs[-1]["delivered"] == 1
     a_log = read_log(Path(res.drones[0].to_json()["flight_log"]))
     assert [r["kind"] for r in a_log].count("aborted") == 1
+
+
+def test_played_at_200x_the_run_is_the_same_as_at_max(graph: Any) -> None:
+    drones, orders, _x = _late_pair(graph)
+    fp = plan_fleet(graph, planning_drones(drones), orders, strategy="greedy")
+    fast = run_fleet(graph, drones, fp, speedup=None, hold={"a": 60.0})
+    paced = run_fleet(graph, drones, fp, speedup=200.0, hold={"a": 60.0})
+    assert fast.replanned == ["b"] and fast.conflicts == []
+    assert _strip_paths(fast.summary()) == _strip_paths(paced.summary())
