@@ -411,7 +411,13 @@ class _Rows:
         return mb, mc, np.array(rhs)
 
 
-@register("milp", f"one MILP (cvxpy + HiGHS) over the whole network; <= {MAX_NODES} nodes")
-def make_milp(graph: nx.Graph, profile: DroneProfile) -> MilpPlanner:
-    """Factory: a ``milp`` planner for ``graph`` and ``profile``."""
-    return MilpPlanner(graph, profile)
+@register("milp", f"one MILP (cvxpy + HiGHS): the whole network up to {MAX_NODES} nodes, "
+                  "else the request's corridor (candidate paths and nearby chargers)")
+def make_milp(graph: nx.Graph, profile: DroneProfile) -> Planner:
+    """Factory: the small whole-network ``milp`` where the graph allows, else the corridor one
+    (planners.milp_corridor)."""
+    if too_large(graph) is None:
+        return MilpPlanner(graph, profile)
+    from planners.milp_corridor import CorridorMilpPlanner
+
+    return CorridorMilpPlanner(graph, profile)

@@ -71,12 +71,13 @@ def test_busy_windows_go_on_a_copy() -> None:
             assert 0.0 <= t0 < t1
 
 
-def test_milp_refusal_is_reported_not_run() -> None:
+def test_milp_plans_a_large_graph_on_its_corridor() -> None:
+    # Over 30 nodes milp no longer refuses: it solves the request's corridor.
     g = line(300.0, [f"n{k:02d}" for k in range(31)])  # type: ignore[arg-type]
     rep = compare(g, PROFILE, ["mixed", "milp"], requests=5, seed=0, busy_fraction=0.0)
     milp = rep.stats[1]
-    assert milp.refused == "graph too large for milp (31 nodes > 30)"
-    assert milp.solved == 0 and milp.median_ms is None
+    assert milp.refused is None
+    assert milp.solved == 5 and milp.violations == 0
     assert rep.stats[0].solved == 5
 
 
@@ -95,11 +96,11 @@ def test_cli_json_on_the_testbed(capsys: pytest.CaptureFixture[str]) -> None:
     assert all(b["violations"] == 0 and b["errors"] == 0 for b in doc["backends"])
 
 
-def test_cli_table_shows_milp_refusal(capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_table_shows_milp_on_a_large_map(capsys: pytest.CaptureFixture[str]) -> None:
     code = main(["compare", "--requests", "3", "--planners", "mixed,milp"])
     assert code == 0
     out = capsys.readouterr().out
-    assert "mixed" in out and "refused" in out and "graph too large for milp" in out
+    assert "mixed" in out and "milp" in out and "refused" not in out
 
 
 @pytest.mark.parametrize(("argv", "culprit"), [
@@ -151,12 +152,12 @@ def test_compare_matrix_json_has_every_cell_and_back_end(capsys: pytest.CaptureF
             assert c["max_gap"] == pytest.approx(0.0, abs=1e-9)
 
 
-def test_compare_matrix_leaves_out_a_refusing_back_end(capsys: pytest.CaptureFixture[str]
-                                                       ) -> None:
+def test_compare_matrix_runs_milp_on_a_large_map(capsys: pytest.CaptureFixture[str]
+                                                   ) -> None:
     assert main(["compare", "--matrix", "--requests", "2", "--planners", "mixed,milp",
                  "--busy", "0", "--soc-low", "1"]) == 0
     out = capsys.readouterr().out
-    assert "mixed" in out and "refused this map: milp" in out
+    assert "mixed" in out and "milp" in out and "refused this map" not in out
 
 
 @pytest.mark.parametrize(("argv", "culprit"), [

@@ -1,0 +1,74 @@
+"""The city-scale ``milp``: one MILP per request on its corridor, never worse than ``mixed``.
+
+Seeded requests on a generated city with busy windows (planners.matrix's slow-charging drone,
+starting SoC down to 0.35): every milp plan passes the checker, and whenever ``mixed``'s plan
+lies in the corridor, milp arrives no later.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from maps.network import build_network
+from maps.synth import synth_city
+from planners.corridor import corridor
+from planners.matrix import DRONES, Cell, cell_requests
+from planners.milp_corridor import CorridorMilpPlanner
+from planners.plan import Plan, Request
+from planners.registry import make_planner
+from planners.verify import verify
+
+
+@pytest.fixture(scope="module")
+def cell() -> tuple[object, object, list[Request]]:
+    c = synth_city(120, seed=3)
+    graph = build_network(c, width_m=2.0, max_range_m=c.max_range_m)
+    profile, payload = DRONES["slow-charge"]
+    g, reqs = cell_requests(Cell(city="t", graph=graph, profile=profile, busy_fraction=0.3,
+                                 max_payload_kg=payload, requests=24, seed=5))
+    return g, profile, reqs
+
+
+def test_registered_milp_uses_the_corridor_on_a_large_graph(
+        cell: tuple[object, object, list[Request]]) -> None:
+    g, profile, _ = cell
+    assert isinstance(make_planner("milp", g, profile), CorridorMilpPlanner)  # type: ignore[arg-type]
+
+
+def test_never_later_than_mixed_and_always_checked(
+        cell: tuple[object, object, list[Request]]) -> None:
+    g, profile, reqs = cell
+    milp = CorridorMilpPlanner(g, profile, time_limit_s=5.0)  # type: ignore[arg-type]
+    mixed = make_planner("mixed", g, profile)  # type: ignore[arg-type]
+    compared = solved_by_milp = 0
+    for r in reqs:
+        mi, mx = milp.plan(r), mixed.plan(r)
+        assert isinstance(mi, Plan) == isinstance(mx, Plan), (r, mi, mx)
+        if not isinstance(mi, Plan) or not isinstance(mx, Plan):
+            continue
+        assert mi.planner == "milp"
+        assert verify(mi, g, profile, r) == [], r  # type: ignore[arg-type]
+        solved_by_milp += milp.last_status == "milp"
+        cor = milp.last_corridor
+        if cor is not None and cor.holds(mx.path):
+            compared += 1
+            assert mi.arrive_s <= mx.arrive_s + 1e-6, (r, mi.arrive_s, mx.arrive_s)
+    assert compared >= len(reqs) // 2  # with stops: mixed's path is in its corridor
+    assert solved_by_milp >= 1  # the MILP's own answer, not the incumbent handed back
+
+
+def test_corridor_keeps_the_given_path_and_respects_the_cap(
+        cell: tuple[object, object, list[Request]]) -> None:
+    g, profile, reqs = cell
+    mixed = make_planner("mixed", g, profile)  # type: ignore[arg-type]
+    for r in reqs[:8]:
+        mx = mixed.plan(r)
+        if not isinstance(mx, Plan) or len(mx.path) < 3:
+            continue
+        cor = corridor(g, profile, dataclasses.replace(r), [list(mx.path)],  # type: ignore[arg-type]
+                       max_nodes=len(mx.path) + 5, max_flight_m=1e9)
+        assert cor.holds(mx.path)
+        assert len(cor.nodes) <= len(mx.path) + 5
+        assert all(u != r.destination and v != r.source for u, v, _ in cor.arcs)
