@@ -6,8 +6,10 @@ network built once at the widest drone's width and the cities' 500 m range. Dron
 0.4 %/s CC-CV, 25 s per stop, payload up to 2.5 kg) and ``heavy-lift`` (a 25 kg airframe
 carrying up to 10 kg). Busy windows on 0, 10 % and 30 % of the pads; starting SoC uniform in
 [0.35, 1]. Per cell and back-end (planners.matrix): median, p95 and max solve ms, share solved,
-misses against ``exact``, checker violations, mean and max gap to ``exact``; one run prints the
-whole table (``--json``: the rows as JSON). ``--quick`` runs a smaller sample.
+misses against ``exact``, checker violations, mean and max gap to ``exact``; ``milp`` (the
+corridor MILP, up to ~1 s a request) runs on the 250 and 1,000-building cities only
+(``--milp-sizes``); one run prints the whole table (``--json``: the rows as JSON). ``--quick``
+runs a smaller sample.
 
 ``--repro`` runs the issue's single cell instead: a 200-building city, the slow-charging drone,
 30 % busy, 1,000 requests.
@@ -86,7 +88,9 @@ def main() -> None:
     ap.add_argument("--sizes", default="250,1000,5000")
     ap.add_argument("--drones", default=",".join(DRONES))
     ap.add_argument("--busy", default="0,0.1,0.3")
-    ap.add_argument("--planners", default="exact,mixed,paper")
+    ap.add_argument("--planners", default="exact,mixed,paper,milp")
+    ap.add_argument("--milp-sizes", default="250,1000",
+                    help="city sizes milp runs on (it takes up to ~1 s a request)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--markdown", action="store_true", help="also print one row per cell")
@@ -112,7 +116,8 @@ def main() -> None:
         profile, payload = DRONES[drone]
         cell = Cell(city=f"synth-{n}", graph=graphs[n], profile=profile, busy_fraction=busy,
                     max_payload_kg=payload, requests=n_req, seed=args.seed)
-        got = run_cell(cell, planners)
+        milp_sizes = {int(x) for x in args.milp_sizes.split(",") if x}
+        got = run_cell(cell, [p for p in planners if p != "milp" or n in milp_sizes])
         rows += got
         worst = max(got, key=lambda s: s.max_ms)
         print(f"[{time.perf_counter() - t0:5.0f} s] synth-{n} {drone} busy {busy:g}: slowest "

@@ -24,7 +24,8 @@ HiGHS solves it with a relative MIP gap of 1e-10; the chosen legs are expanded t
 path and the stops, lift-off SoCs and waits are recomputed exactly with ``planners.energy``
 (``planners.timeline.timeline``). The stated bound: at most ``visits`` (default 1) landings per
 rooftop, each a copy of the node in the MILP. Graphs with more than ``MAX_NODES`` nodes or
-``MAX_EDGES`` edges are refused with a reason.
+``MAX_EDGES`` edges are refused with a reason by ``MilpPlanner``; the registered ``milp``
+back-end then plans on the request's corridor instead (planners.milp_corridor).
 """
 
 from __future__ import annotations

@@ -23,6 +23,7 @@ point it found is used.
 
 from __future__ import annotations
 
+import time
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
@@ -49,7 +50,7 @@ class CorridorMilpPlanner:
     candidates: int = 3  # mixed's candidate paths in the corridor
     side: int = 4  # charger neighbours added per path node
     max_nodes: int = 250
-    time_limit_s: float = 0.8
+    time_limit_s: float = 1.2  # wall budget per request (mixed, corridor, both HiGHS runs)
     _mixed: MixedPlanner = field(init=False, repr=False)
     last_corridor: Corridor | None = field(default=None, init=False, repr=False)
     last_incumbent: Plan | None = field(default=None, init=False, repr=False)
@@ -76,6 +77,7 @@ class CorridorMilpPlanner:
             return bad
         if request.source == request.destination:
             return stay(self.name, request)
+        t_start = time.perf_counter()
         guess = self._mixed.plan(request)
         if not isinstance(guess, Plan):
             return guess.reason  # mixed falls back on exact: no plan exists at all
@@ -94,14 +96,17 @@ class CorridorMilpPlanner:
         cor = corridor(G, prof, request, paths, side=self.side, max_nodes=self.max_nodes,
                        max_flight_m=span * prof.speed_mps)
         self.last_corridor = cor
-        got = self._milp(request, cor, guess, horizon=span * (1.0 + 1e-6) + 1e-3)
+        deadline = t_start + self.time_limit_s
+        got = self._milp(request, cor, guess, horizon=span * (1.0 + 1e-6) + 1e-3,
+                         deadline=deadline)
         if isinstance(got, Plan) and got.arrive_s <= guess.arrive_s + 1e-9:
             self.last_status = "milp"
             return got
         self.last_status = f"incumbent ({got if isinstance(got, str) else 'later'})"
         return _renamed(guess, self.name)  # numerical trouble: the incumbent stands
 
-    def _milp(self, request: Request, cor: Corridor, guess: Plan, horizon: float) -> Plan | str:
+    def _milp(self, request: Request, cor: Corridor, guess: Plan, horizon: float,
+              deadline: float) -> Plan | str:
         import cvxpy as cp
 
         G, prof = self.graph, self.profile
@@ -219,7 +224,7 @@ class CorridorMilpPlanner:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                _solve_started(start, problem, opts, self.time_limit_s)
+                _solve_started(start, problem, opts, deadline)
         except cp.error.SolverError as exc:
             return f"milp solver failed ({exc})"
         if xb.value is None:
@@ -269,7 +274,7 @@ class CorridorMilpPlanner:
         return plan
 
 
-def _solve_started(start: Any, problem: Any, opts: dict[str, float], limit: float) -> None:
+def _solve_started(start: Any, problem: Any, opts: dict[str, float], deadline: float) -> None:
     """Solve ``start`` (the incumbent's binaries fixed), then ``problem`` from its point.
 
     Both go through cvxpy's public data path (``get_problem_data``, the chain's
@@ -282,7 +287,10 @@ def _solve_started(start: Any, problem: Any, opts: dict[str, float], limit: floa
 
     cache: dict[str, Any] = {}
     data, chain, inv = start.get_problem_data(cp.HIGHS)
-    raw = chain.solver.solve_via_data(data, False, False, {**opts, "time_limit": limit},
+    def left() -> float:
+        return max(deadline - time.perf_counter(), 0.05)
+
+    raw = chain.solver.solve_via_data(data, False, False, {**opts, "time_limit": left()},
                                       solver_cache=cache)
     data, chain, inv = problem.get_problem_data(cp.HIGHS)
     if raw["model_status"] == "kOptimal":
@@ -292,7 +300,7 @@ def _solve_started(start: Any, problem: Any, opts: dict[str, float], limit: floa
         cache = {chain.solver.name(): (None, None, {"model_status": "kOptimal",
                                                      "solution": sol})}
     raw = chain.solver.solve_via_data(
-        data, True, False, {**opts, "time_limit": limit, "mip_rel_gap": 1e-9,
+        data, True, False, {**opts, "time_limit": left(), "mip_rel_gap": 1e-9,
                             "mip_abs_gap": 1e-7}, solver_cache=cache)
     problem.unpack_results(raw, chain, inv)
 
