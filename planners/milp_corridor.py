@@ -50,6 +50,9 @@ class CorridorMilpPlanner:
     candidates: int = 3  # mixed's candidate paths in the corridor
     side: int = 4  # charger neighbours added per path node
     max_nodes: int = 250
+    # SoC and time as arc flows (a tighter relaxation, but slower to find points in the
+    # budget) instead of big-M rows per arc
+    flow: bool = False
     time_limit_s: float = 1.2  # wall budget per request (mixed, corridor, both HiGHS runs)
     _mixed: MixedPlanner = field(init=False, repr=False)
     last_corridor: Corridor | None = field(default=None, init=False, repr=False)
@@ -134,6 +137,7 @@ class CorridorMilpPlanner:
         # Binaries [x | y | m | side], continuous [s | t | a | b | w] per node.
         X, Y, MODE, SIDE = 0, na, na + n, na + 2 * n
         S, T, A, BB, W = 0, n, 2 * n, 3 * n, 4 * n
+        SIG, TAU = 5 * n, 5 * n + na  # per arc (flow form): SoC and time at its lift-off
         inv_a = [1.0 / r for r in rates]
         inv_b = [x / prof.cv_slow for x in inv_a]
         rows = _Rows()
@@ -164,14 +168,36 @@ class CorridorMilpPlanner:
                 rows.le(_add({("C", W + v): 1.0}, y(v, -horizon)), 0.0)
             rows.le({("C", A + v): 1.0, ("B", MODE + v): -1.0}, 0.0)
             rows.le(_add(q(v), {("C", BB + v): -1.0, ("B", MODE + v): 1.0}), 1.0 + prof.cv_knee)
-            rows.le(_add({("C", S + v): -1.0}, y(v, sc)), -res)
+            if self.flow and v != s_i:
+                rows.le(_add(_add({("C", S + v): -1.0}, y(v, sc)),
+                             {("B", X + k): res for k in into[v]}), 0.0)
+            else:
+                rows.le(_add({("C", S + v): -1.0}, y(v, sc)), -res)
             rows.le(q(v), 1.0)
             rows.le({("C", S + v): 1.0}, 1.0)
             rows.le({("C", T + v): -1.0}, 0.0)
             rows.le(tau(v), horizon)
         rows.eq({("C", S + s_i): 1.0}, request.soc)
         rows.eq({("C", T + s_i): 1.0}, 0.0)
-        for k, (u, v, f, e) in enumerate(arcs):
+        if self.flow:
+            # SoC and time carried on the arcs (zero on arcs not flown): a node's arrival is the
+            # sum over its in-arcs, its lift-off the sum over its out-arcs; no big-M.
+            for v in range(n):
+                if v != s_i:
+                    rows.eq(_add({("C", S + v): 1.0},
+                                 {key: val for k in into[v] for key, val in (
+                                     (("C", SIG + k), -1.0), (("B", X + k), arcs[k][3]))}), 0.0)
+                    rows.eq(_add({("C", T + v): 1.0},
+                                 {key: val for k in into[v] for key, val in (
+                                     (("C", TAU + k), -1.0), (("B", X + k), -arcs[k][2]))}), 0.0)
+                if v != d_i:
+                    rows.eq(_add(q(v), {("C", SIG + k): -1.0 for k in outof[v]}), 0.0)
+                    rows.eq(_add(tau(v), {("C", TAU + k): -1.0 for k in outof[v]}), 0.0)
+            for k, (_, _, _, e) in enumerate(arcs):
+                rows.le({("C", SIG + k): 1.0, ("B", X + k): -1.0}, 0.0)
+                rows.le({("C", SIG + k): -1.0, ("B", X + k): e + res}, 0.0)
+                rows.le({("C", TAU + k): 1.0, ("B", X + k): -horizon}, 0.0)
+        for k, (u, v, f, e) in enumerate([] if self.flow else arcs):
             sv, qu = {("C", S + v): 1.0}, q(u)
             m_up, m_dn = 1.0 - res + e, max(1.0 - res - e, 0.0) + 1.0
             rows.le(_add(_add(sv, _scale(qu, -1.0)), {("B", X + k): m_up}), m_up - e)
@@ -186,7 +212,7 @@ class CorridorMilpPlanner:
             rows.le(_add(_add(tau(v), side), y(v, m_w)), w0 - _T_MARGIN + 2.0 * m_w)
             touch = _add({("C", T + v): -1.0}, y(v, -stop_s))
             rows.le(_add(_add(touch, _scale(side, -1.0)), y(v, m_w)), -(w1 + _T_MARGIN) + m_w)
-        nb, nc = na + 2 * n + nw, 5 * n
+        nb, nc = na + 2 * n + nw, 5 * n + (2 * na if self.flow else 0)
         eq_m, le_m = rows.matrices(nb, nc, eq=True), rows.matrices(nb, nc, eq=False)
         xb = cp.Variable(nb, boolean=True)
         xc = cp.Variable(nc)

@@ -72,3 +72,20 @@ def test_corridor_keeps_the_given_path_and_respects_the_cap(
         assert cor.holds(mx.path)
         assert len(cor.nodes) <= len(mx.path) + 5
         assert all(u != r.destination and v != r.source for u, v, _ in cor.arcs)
+
+
+def test_flow_form_agrees_with_the_checker_and_mixed(
+        cell: tuple[object, object, list[Request]]) -> None:
+    # The arc-flow form (SoC and time carried on arcs) plans the same requests, never later
+    # than mixed on its corridor.
+    g, profile, reqs = cell
+    milp = CorridorMilpPlanner(g, profile, flow=True, time_limit_s=5.0)  # type: ignore[arg-type]
+    mixed = make_planner("mixed", g, profile)  # type: ignore[arg-type]
+    for r in reqs[:6]:
+        mi, mx = milp.plan(r), mixed.plan(r)
+        if not isinstance(mx, Plan):
+            continue
+        assert isinstance(mi, Plan), (r, mi)
+        assert verify(mi, g, profile, r) == [], r  # type: ignore[arg-type]
+        if milp.last_corridor is not None and milp.last_corridor.holds(mx.path):
+            assert mi.arrive_s <= mx.arrive_s + 1e-6, (r, mi.arrive_s, mx.arrive_s)
