@@ -32,7 +32,8 @@ import networkx as nx
 import numpy as np
 
 from planners.corridor import Corridor, corridor
-from planners.energy import DroneProfile, charge_time, flight_soc, flight_time
+from planners.energy import DroneProfile, charge_time, drain_rate, flight_soc, flight_time
+from planners.exact_rules import trip_floor
 from planners.milp import _T_MARGIN, Row, _add, _quiet_highs_banner, _Rows, _scale
 from planners.mixed import MixedPlanner
 from planners.plan import Plan, PlanResult, Request
@@ -58,6 +59,7 @@ class CorridorMilpPlanner:
     last_corridor: Corridor | None = field(default=None, init=False, repr=False)
     last_incumbent: Plan | None = field(default=None, init=False, repr=False)
     last_status: str = field(default="", init=False, repr=False)  # how the last plan was made
+    _proved: bool = field(default=False, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._mixed = MixedPlanner(self.graph, self.profile)
@@ -75,6 +77,7 @@ class CorridorMilpPlanner:
         G, prof = self.graph, self.profile
         self.last_corridor = self.last_incumbent = None
         self.last_status = "checks"
+        self._proved = False
         bad = request_problem(G, prof, request)
         if bad is not None:
             return bad
@@ -97,16 +100,33 @@ class CorridorMilpPlanner:
             paths.append(detour_path(G, prof, p, request.soc, request.payload_kg))
         span = guess.arrive_s - request.depart_s
         cor = corridor(G, prof, request, paths, side=self.side, max_nodes=self.max_nodes,
-                       max_flight_m=span * prof.speed_mps)
+                       max_flight_m=self._max_flight(request, guess.arrive_s))
         self.last_corridor = cor
         deadline = t_start + self.time_limit_s
         got = self._milp(request, cor, guess, horizon=span * (1.0 + 1e-6) + 1e-3,
                          deadline=deadline)
         if isinstance(got, Plan) and got.arrive_s <= guess.arrive_s + 1e-9:
-            self.last_status = "milp"
+            self.last_status = "milp, optimal" if self._proved else "milp, time limit"
             return got
         self.last_status = f"incumbent ({got if isinstance(got, str) else 'later'})"
         return _renamed(guess, self.name)  # numerical trouble: the incumbent stands
+
+    def _max_flight(self, request: Request, arrive_s: float) -> float:
+        """The longest flight (m) of a plan arriving by ``arrive_s``: ``trip_floor`` (flight,
+        the landings and the charging that length needs at the fastest rate) grows with the
+        length, so bisect for the length where it reaches ``arrive_s``."""
+        drain = drain_rate(self.profile, request.payload_kg)
+        rate = self._mixed._max_rate
+        lo, hi = 0.0, (arrive_s - request.depart_s) * self.profile.speed_mps
+        if trip_floor(self.profile, request, hi, drain, rate) <= arrive_s:
+            return hi
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if trip_floor(self.profile, request, mid, drain, rate) <= arrive_s:
+                lo = mid
+            else:
+                hi = mid
+        return hi * (1.0 + 1e-9) + 1e-6
 
     def _milp(self, request: Request, cor: Corridor, guess: Plan, horizon: float,
               deadline: float) -> Plan | str:
@@ -250,7 +270,7 @@ class CorridorMilpPlanner:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                _solve_started(start, problem, opts, deadline)
+                self._proved = _solve_started(start, problem, opts, deadline)
         except cp.error.SolverError as exc:
             return f"milp solver failed ({exc})"
         if xb.value is None:
@@ -300,13 +320,14 @@ class CorridorMilpPlanner:
         return plan
 
 
-def _solve_started(start: Any, problem: Any, opts: dict[str, float], deadline: float) -> None:
+def _solve_started(start: Any, problem: Any, opts: dict[str, float], deadline: float) -> bool:
     """Solve ``start`` (the incumbent's binaries fixed), then ``problem`` from its point.
 
     Both go through cvxpy's public data path (``get_problem_data``, the chain's
     ``solve_via_data``, ``unpack_results``); the start's solution reaches HiGHS's
     ``setSolution`` through the solver cache that ``warm_start`` reads. The two problems have
-    the same variables in the same order, so their columns match.
+    the same variables in the same order, so their columns match. True when HiGHS proved the
+    optimum (within its gap), False when it stopped at the time limit.
     """
     import cvxpy as cp
     import highspy
@@ -329,6 +350,7 @@ def _solve_started(start: Any, problem: Any, opts: dict[str, float], deadline: f
         data, True, False, {**opts, "time_limit": left(), "mip_rel_gap": 1e-9,
                             "mip_abs_gap": 1e-7}, solver_cache=cache)
     problem.unpack_results(raw, chain, inv)
+    return bool(raw["model_status"] == "kOptimal")
 
 
 def _renamed(plan: Plan, name: str) -> Plan:

@@ -50,7 +50,7 @@ def test_never_later_than_mixed_and_always_checked(
             continue
         assert mi.planner == "milp"
         assert verify(mi, g, profile, r) == [], r  # type: ignore[arg-type]
-        solved_by_milp += milp.last_status == "milp"
+        solved_by_milp += milp.last_status.startswith("milp")
         cor = milp.last_corridor
         if cor is not None and cor.holds(mx.path):
             compared += 1
