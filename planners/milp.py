@@ -24,7 +24,8 @@ HiGHS solves it with a relative MIP gap of 1e-10; the chosen legs are expanded t
 path and the stops, lift-off SoCs and waits are recomputed exactly with ``planners.energy``
 (``planners.timeline.timeline``). The stated bound: at most ``visits`` (default 1) landings per
 rooftop, each a copy of the node in the MILP. Graphs with more than ``MAX_NODES`` nodes or
-``MAX_EDGES`` edges are refused with a reason.
+``MAX_EDGES`` edges are refused with a reason by ``MilpPlanner``; the registered ``milp``
+back-end then plans on the request's corridor instead (planners.milp_corridor).
 """
 
 from __future__ import annotations
@@ -411,7 +412,13 @@ class _Rows:
         return mb, mc, np.array(rhs)
 
 
-@register("milp", f"one MILP (cvxpy + HiGHS) over the whole network; <= {MAX_NODES} nodes")
-def make_milp(graph: nx.Graph, profile: DroneProfile) -> MilpPlanner:
-    """Factory: a ``milp`` planner for ``graph`` and ``profile``."""
-    return MilpPlanner(graph, profile)
+@register("milp", f"one MILP (cvxpy + HiGHS): the whole network up to {MAX_NODES} nodes, "
+                  "else the request's corridor (candidate paths and nearby chargers)")
+def make_milp(graph: nx.Graph, profile: DroneProfile) -> Planner:
+    """Factory: the small whole-network ``milp`` where the graph allows, else the corridor one
+    (planners.milp_corridor)."""
+    if too_large(graph) is None:
+        return MilpPlanner(graph, profile)
+    from planners.milp_corridor import CorridorMilpPlanner
+
+    return CorridorMilpPlanner(graph, profile)
