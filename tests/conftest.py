@@ -27,3 +27,9 @@ def sim_time() -> Callable[..., Any]:
     from gcs.simtime import run_virtual
 
     return run_virtual
+
+
+@pytest.fixture(autouse=True)
+def _data_dir(tmp_path: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Flight logs of every test go to its own temporary directory, never the user's."""
+    monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))

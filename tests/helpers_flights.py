@@ -1,7 +1,6 @@
 """Flights the runner tests share: the bundled Sydney network, a delivery with two stops.
 
-Test modules import these from here (not from each other); ``tests.test_runner_sim`` still
-re-exports ``sydney_network`` and ``two_stop_request`` for older importers.
+Test modules import these from here, not from each other.
 """
 
 from __future__ import annotations

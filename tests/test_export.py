@@ -15,7 +15,7 @@ from gcs.export import ExportError, export_text, mission_items
 from maps.load import local_projection
 from planners.energy import DroneProfile
 from planners.plan import Plan
-from tests.test_runner_sim import sydney_network, two_stop_request
+from tests.helpers_flights import sydney_network, two_stop_request
 
 M = mavutil.mavlink
 

@@ -30,7 +30,7 @@ from links.tellosim import Received, TelloEmulator
 from maps.load import load_map
 from maps.model import CityMap
 from planners.energy import PROFILES, DroneProfile, load_profile
-from tests.test_tello import sdk_ok
+from tests.helpers_tello import sdk_ok
 
 # djitellopy binds UDP 8889/8890 process-wide: every Tello test runs in this one xdist worker.
 pytestmark = pytest.mark.xdist_group("tello")

@@ -35,7 +35,7 @@ from links.mavsim import MavSim
 from planners.energy import DroneProfile
 from planners.plan import Plan, Request
 from planners.registry import default_planner, make_planner
-from tests.test_runner_sim import sydney_network, two_stop_request
+from tests.helpers_flights import sydney_network, two_stop_request
 
 # MAVLink telemetry is paced by the wall clock (as a GCS sees it) while the vehicle's clock
 # runs SPEEDUP times faster, so each SoC sample is up to 1/rate * SPEEDUP simulated seconds

@@ -41,7 +41,6 @@ from links import LandedState, open_vehicle
 from planners.energy import DroneProfile, flight_soc, load_profile
 from planners.plan import Plan, Request
 from planners.registry import default_planner, make_planner
-from tests.helpers_flights import sydney_network as sydney_network  # re-exported (older importers)
 from tests.helpers_flights import two_stop_request
 
 MARGIN = RunnerOptions().reserve_margin

@@ -35,6 +35,7 @@ from links.tello import TelloVehicle, check_sdk, split_go, split_steps
 from links.tellosim import TelloEmulator
 from maps.load import load_map
 from planners.energy import PROFILES
+from tests.helpers_tello import GO, TURN, sdk_ok
 
 # djitellopy binds UDP 8889/8890 process-wide, and the emulator a fixed loopback port: under
 # pytest-xdist every Tello test runs in the one worker of this group.
@@ -43,9 +44,6 @@ pytestmark = pytest.mark.xdist_group("tello")
 SPEEDUP = 20.0
 _hosts = itertools.count(3)
 
-MOVE = re.compile(r"^(up|down|left|right|forward|back) (\d+)$")
-TURN = re.compile(r"^(cw|ccw) (\d+)$")
-GO = re.compile(r"^go (-?\d+) (-?\d+) (-?\d+) (\d+)( m\d)?$")
 
 
 @contextmanager
@@ -93,22 +91,6 @@ def run(vehicle: TelloVehicle, body: Callable[[], Awaitable[None]], timeout: flo
 def controls(emu: TelloEmulator) -> list[str]:
     """Every command text the emulator got, without the reads (``battery?`` keepalives)."""
     return [r.text for r in emu.log if not r.text.endswith("?")]
-
-
-def sdk_ok(cmd: str) -> bool:
-    """An independent check of the SDK 2.0 argument limits (plain ints, ranges)."""
-    if m := MOVE.match(cmd):
-        return 20 <= int(m.group(2)) <= 500
-    if m := TURN.match(cmd):
-        return 1 <= int(m.group(2)) <= 360
-    if m := GO.match(cmd):
-        xyz = [int(m.group(i)) for i in (1, 2, 3)]
-        return (all(-500 <= c <= 500 for c in xyz) and 10 <= int(m.group(4)) <= 100
-                and not all(-20 <= c <= 20 for c in xyz))
-    if cmd.startswith("speed "):
-        return 10 <= int(cmd.split()[1]) <= 100
-    return cmd in {"command", "takeoff", "land", "mon", "moff", "mdirection 0", "stop",
-                   "emergency", "keepalive"}
 
 
 # ------------------------------------------------------------------------ pure arithmetic

@@ -24,13 +24,9 @@ from gcs.tui.mapview import MapView
 from links.mavsim import MavSim
 from planners.plan import Infeasible, Plan, Request
 from planners.registry import make_planner
+from tests.helpers_tui import logged
 
 SIZE = (150, 45)
-
-
-@pytest.fixture(autouse=True)
-def _data_dir(tmp_path: Any, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))
 
 
 @pytest.fixture(scope="module")
@@ -80,11 +76,6 @@ def far_pair(graph: Any) -> tuple[str, str]:
     d = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
     i, j = np.unravel_index(int(np.argmax(d)), d.shape)
     return nodes[int(i)], nodes[int(j)]
-
-
-def logged(app: SkywayApp, line: str) -> Callable[[], bool]:
-    """A condition: ``line`` is in the event log."""
-    return lambda: line in app.event_log.lines_text
 
 
 def rendered(widget: Any) -> str:

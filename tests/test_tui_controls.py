@@ -32,18 +32,13 @@ from gcs.tui.mapview import BUSY_GLYPH, FG, FG_BUSY, MapView
 from gcs.tui.pads import busy_windows
 from planners.plan import Plan, Request
 from planners.registry import backends, make_planner
-from tests.test_tui_app import logged
+from tests.helpers_tui import logged
 
 # djitellopy binds UDP 8889/8890 process-wide, and the emulator a fixed loopback port: under
 # pytest-xdist every Tello test runs in the one worker of this group.
 pytestmark = pytest.mark.xdist_group("tello")
 
 SIZE = (150, 45)
-
-
-@pytest.fixture(autouse=True)
-def _data_dir(tmp_path: Any, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))
 
 
 @pytest.fixture(scope="module")

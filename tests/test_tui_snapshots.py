@@ -37,11 +37,6 @@ class HeldClock(SimClock):
         self.t = sim_s
 
 
-@pytest.fixture(autouse=True)
-def _data_dir(tmp_path: Any, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))
-
-
 @pytest.fixture(scope="module")
 def sydney() -> tuple[Any, Any, Any]:
     city, graph, profile = network_from_args(argparse.Namespace(map="sydney-cbd", drone=None))

@@ -1,0 +1,25 @@
+"""What the Tello tests share: an independent check of the SDK 2.0 command grammar."""
+
+from __future__ import annotations
+
+import re
+
+MOVE = re.compile(r"^(up|down|left|right|forward|back) (\d+)$")
+TURN = re.compile(r"^(cw|ccw) (\d+)$")
+GO = re.compile(r"^go (-?\d+) (-?\d+) (-?\d+) (\d+)( m\d)?$")
+
+
+def sdk_ok(cmd: str) -> bool:
+    """An independent check of the SDK 2.0 argument limits (plain ints, ranges)."""
+    if m := MOVE.match(cmd):
+        return 20 <= int(m.group(2)) <= 500
+    if m := TURN.match(cmd):
+        return 1 <= int(m.group(2)) <= 360
+    if m := GO.match(cmd):
+        xyz = [int(m.group(i)) for i in (1, 2, 3)]
+        return (all(-500 <= c <= 500 for c in xyz) and 10 <= int(m.group(4)) <= 100
+                and not all(-20 <= c <= 20 for c in xyz))
+    if cmd.startswith("speed "):
+        return 10 <= int(cmd.split()[1]) <= 100
+    return cmd in {"command", "takeoff", "land", "mon", "moff", "mdirection 0", "stop",
+                   "emergency", "keepalive"}
