@@ -6,16 +6,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from links.mavproto import COPTER_MODES, MODE_NUMBERS
 from links.mavsim_link import Peer
 from links.mavsim_telemetry import DEFAULT_RATES_HZ, ENCODERS
-
-if TYPE_CHECKING:
-    from links.mavsim import MavSim
+from links.mavsim_types import SimHost
 
 FORCE_ARM = 21196
 ACCEPTED = int(mavlink.MAV_RESULT_ACCEPTED)
@@ -46,10 +44,10 @@ def read_command(peer: Peer, m: Any) -> Command:
                    int(mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT))
 
 
-Handler = Callable[["MavSim", Command], int]
+Handler = Callable[[SimHost, Command], int]
 
 
-def set_mode_number(sim: MavSim, number: int) -> int:
+def set_mode_number(sim: SimHost, number: int) -> int:
     """Switch to ArduCopter mode ``number`` (SET_MODE, DO_SET_MODE, LAND, RTL, MISSION_START)."""
     c = sim.copter
     name = COPTER_MODES.get(number)
@@ -66,7 +64,7 @@ def set_mode_number(sim: MavSim, number: int) -> int:
     return ACCEPTED
 
 
-def _arm(sim: MavSim, cmd: Command) -> int:
+def _arm(sim: SimHost, cmd: Command) -> int:
     c = sim.copter
     if cmd.p[0] >= 0.5:
         refusal = sim.autopilot.arm()
@@ -76,7 +74,7 @@ def _arm(sim: MavSim, cmd: Command) -> int:
     return ACCEPTED if c.disarm(force=int(cmd.p[1]) == FORCE_ARM) is None else FAILED
 
 
-def _takeoff(sim: MavSim, cmd: Command) -> int:
+def _takeoff(sim: SimHost, cmd: Command) -> int:
     c = sim.copter
     height = c.home[2] + cmd.alt - c.state.z  # param7: metres above home
     reason = c.takeoff(height) if height > 0 else "Takeoff: target below vehicle"
@@ -86,13 +84,13 @@ def _takeoff(sim: MavSim, cmd: Command) -> int:
     return ACCEPTED
 
 
-def _do_set_mode(sim: MavSim, cmd: Command) -> int:
+def _do_set_mode(sim: SimHost, cmd: Command) -> int:
     if not int(cmd.p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         return UNSUPPORTED
     return set_mode_number(sim, int(cmd.p[1]))
 
 
-def _message_interval(sim: MavSim, cmd: Command) -> int:
+def _message_interval(sim: SimHost, cmd: Command) -> int:
     if sim.legacy_streams:
         return UNSUPPORTED
     mid, interval = int(cmd.p[0]), cmd.p[1]
@@ -108,7 +106,7 @@ def _message_interval(sim: MavSim, cmd: Command) -> int:
     return ACCEPTED
 
 
-def _request_message(sim: MavSim, cmd: Command) -> int:
+def _request_message(sim: SimHost, cmd: Command) -> int:
     mid = int(cmd.p[0])
     if mid not in ENCODERS:
         return UNSUPPORTED
@@ -116,23 +114,23 @@ def _request_message(sim: MavSim, cmd: Command) -> int:
     return ACCEPTED
 
 
-def _capabilities(sim: MavSim, cmd: Command) -> int:
+def _capabilities(sim: SimHost, cmd: Command) -> int:
     sim.reply_after_ack(cmd.peer, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     return ACCEPTED
 
 
-def _get_home(sim: MavSim, cmd: Command) -> int:
+def _get_home(sim: SimHost, cmd: Command) -> int:
     if not sim.autopilot.home_set:
         return FAILED
     sim.reply_after_ack(cmd.peer, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
     return ACCEPTED
 
 
-def _change_speed(sim: MavSim, cmd: Command) -> int:
+def _change_speed(sim: SimHost, cmd: Command) -> int:
     return ACCEPTED if sim.copter.set_speed(cmd.p[1]) is None else DENIED
 
 
-def _reposition(sim: MavSim, cmd: Command) -> int:
+def _reposition(sim: SimHost, cmd: Command) -> int:
     c = sim.copter
     if c.state.mode != "GUIDED":
         if not int(cmd.p[1]) & mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
@@ -147,7 +145,7 @@ def _reposition(sim: MavSim, cmd: Command) -> int:
     return ACCEPTED
 
 
-def _set_home(sim: MavSim, cmd: Command) -> int:
+def _set_home(sim: SimHost, cmd: Command) -> int:
     ap = sim.autopilot
     s = sim.copter.state
     if cmd.p[0] >= 0.5:
@@ -160,7 +158,7 @@ def _set_home(sim: MavSim, cmd: Command) -> int:
     return ACCEPTED
 
 
-def _battery_reset(sim: MavSim, cmd: Command) -> int:
+def _battery_reset(sim: SimHost, cmd: Command) -> int:
     if sim.params["SIM_BATT_RESET"] < 1:
         return UNSUPPORTED
     pct = cmd.p[1]
@@ -188,7 +186,7 @@ COMMANDS: dict[int, Handler] = {
 }
 
 
-def run_command(sim: MavSim, cmd: Command) -> int:
+def run_command(sim: SimHost, cmd: Command) -> int:
     """The MAV_RESULT of ``cmd`` (UNSUPPORTED for a command not in the table)."""
     handler = COMMANDS.get(cmd.command)
     return handler(sim, cmd) if handler is not None else UNSUPPORTED

@@ -5,12 +5,11 @@ position or velocity."""
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-if TYPE_CHECKING:
-    from links.mavsim import MavSim
+from links.mavsim_types import SimHost
 
 POSITION_IGNORE = (
     mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
@@ -27,7 +26,7 @@ BODY_FRAMES = frozenset({
 })
 
 
-def velocity_target(sim: MavSim, m: Any, *, body: bool) -> None:
+def velocity_target(sim: SimHost, m: Any, *, body: bool) -> None:
     """A velocity-only target (position bits ignored): NED (or body FRD) m/s."""
     if m.type_mask & VELOCITY_IGNORE == VELOCITY_IGNORE:
         return
@@ -41,7 +40,7 @@ def velocity_target(sim: MavSim, m: Any, *, body: bool) -> None:
     sim.copter.set_velocity(east, north, -down, for_s=lapse)
 
 
-def target_local(sim: MavSim, m: Any) -> None:
+def target_local(sim: SimHost, m: Any) -> None:
     """SET_POSITION_TARGET_LOCAL_NED: LOCAL_NED from the EKF origin, offsets, body frames."""
     c = sim.copter
     s = c.state
@@ -59,7 +58,7 @@ def target_local(sim: MavSim, m: Any) -> None:
         c.goto(s.x + east, s.y + north, s.z - m.z)
 
 
-def target_global(sim: MavSim, m: Any) -> None:
+def target_global(sim: SimHost, m: Any) -> None:
     """SET_POSITION_TARGET_GLOBAL_INT in GLOBAL_INT (AMSL), RELATIVE_ALT_INT (above home) or
     TERRAIN_ALT_INT (as SITL without terrain data: over 0 m AMSL)."""
     if m.type_mask & POSITION_IGNORE:

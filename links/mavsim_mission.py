@@ -10,17 +10,15 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from links.kinematics import FenceZone
 from links.mavproto import FENCE, fence_items, fence_zones_from_items
 from links.mavsim_link import Peer
+from links.mavsim_types import SimHost
 from links.vehicle import LandedState
-
-if TYPE_CHECKING:
-    from links.mavsim import MavSim
 
 Msg = Any  # a pymavlink MAVLink_message (untyped library)
 UPLOAD_RETRY_S = 0.5  # wall seconds before a missing item is asked for again
@@ -69,7 +67,7 @@ def _wire_item(m: Msg, mission_type: int) -> WireItem:
 class MissionServer:
     """The mission, fence and rally lists, their transfer protocol and the AUTO executor."""
 
-    def __init__(self, sim: MavSim) -> None:
+    def __init__(self, sim: SimHost) -> None:
         self.sim = sim
         self.lists: dict[int, list[WireItem]] = {0: [], 1: [], 2: []}
         self.seq = 0  # the AUTO mission's current item

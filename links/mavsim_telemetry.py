@@ -11,20 +11,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from links.kinematics import battery_voltage
 from links.mavproto import LANDED, MODE_NUMBERS
 from links.mavsim_autopilot import Boot
+from links.mavsim_types import SimHost
 from links.vehicle import LandedState
 
-if TYPE_CHECKING:
-    from links.mavsim import MavSim
-
 Msg = Any  # a pymavlink MAVLink_message (untyped library)
-Encoder = Callable[["MavSim", mavlink.MAVLink], Msg | None]
+Encoder = Callable[[SimHost, mavlink.MAVLink], Msg | None]
 LANDED_TO_MAV: dict[LandedState, int] = {v: k for k, v in LANDED.items()}
 
 # The rates a stream gets when a GCS asks for "the default" (interval 0), Hz.
@@ -91,15 +89,15 @@ CAPABILITIES = (
 )
 
 
-def _boot_ms(sim: MavSim) -> int:
+def _boot_ms(sim: SimHost) -> int:
     return int(sim.copter.state.time_s * 1000) & 0xFFFFFFFF
 
 
-def _current_a(sim: MavSim) -> float:
+def _current_a(sim: SimHost) -> float:
     return 0.0 if not sim.copter.kin.airborne else 20.0 * sim.copter.kin.drain_factor
 
 
-def heartbeat(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
+def heartbeat(sim: SimHost, mav: mavlink.MAVLink) -> Msg:
     """HEARTBEAT: mode, armed flag, and BOOT / STANDBY / ACTIVE / CRITICAL."""
     c = sim.copter
     s = c.state
@@ -116,7 +114,7 @@ def heartbeat(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
                                 base, MODE_NUMBERS.get(s.mode, 0), status)
 
 
-def sys_status(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
+def sys_status(sim: SimHost, mav: mavlink.MAVLink) -> Msg:
     """SYS_STATUS: GPS and AHRS health from the EKF origin on, the pre-arm bit as SITL sets it."""
     ap = sim.autopilot
     s = sim.copter.state
@@ -128,7 +126,7 @@ def sys_status(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
                                  int(_current_a(sim) * 100), round(s.soc * 100), 0, 0, 0, 0, 0, 0)
 
 
-def battery_status(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
+def battery_status(sim: SimHost, mav: mavlink.MAVLink) -> Msg:
     """BATTERY_STATUS: four cells, current while flying, consumed mAh."""
     s = sim.copter.state
     cell = int(battery_voltage(s.soc) / 4 * 1000)
@@ -140,7 +138,7 @@ def battery_status(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
     )
 
 
-def global_position_int(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
+def global_position_int(sim: SimHost, mav: mavlink.MAVLink) -> Msg:
     """GLOBAL_POSITION_INT: alt AMSL, relative_alt above home. As on SITL: all zeros until the
     GPS has a fix, relative_alt 0 until home is set."""
     s = sim.copter.state
@@ -155,7 +153,7 @@ def global_position_int(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
     )
 
 
-def local_position_ned(sim: MavSim, mav: mavlink.MAVLink) -> Msg | None:
+def local_position_ned(sim: SimHost, mav: mavlink.MAVLink) -> Msg | None:
     """LOCAL_POSITION_NED from the EKF origin; none before the position estimate."""
     if not sim.autopilot.position_ok:
         return None
@@ -164,14 +162,14 @@ def local_position_ned(sim: MavSim, mav: mavlink.MAVLink) -> Msg | None:
     return mav.local_position_ned_encode(_boot_ms(sim), n, e, d, s.vy, s.vx, -s.vz)
 
 
-def attitude(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
+def attitude(sim: SimHost, mav: mavlink.MAVLink) -> Msg:
     """ATTITUDE: level, facing the way it flies."""
     yaw = math.radians(sim.copter.state.heading_deg)
     return mav.attitude_encode(_boot_ms(sim), 0.0, 0.0,
                                yaw if yaw <= math.pi else yaw - 2 * math.pi, 0.0, 0.0, 0.0)
 
 
-def vfr_hud(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
+def vfr_hud(sim: SimHost, mav: mavlink.MAVLink) -> Msg:
     """VFR_HUD: speeds, heading, throttle, altitude AMSL."""
     s = sim.copter.state
     alt = sim.frame.origin.alt + s.z
@@ -179,13 +177,13 @@ def vfr_hud(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
     return mav.vfr_hud_encode(s.speed_mps, s.speed_mps, int(s.heading_deg), thr, alt, s.vz)
 
 
-def extended_sys_state(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
+def extended_sys_state(sim: SimHost, mav: mavlink.MAVLink) -> Msg:
     """EXTENDED_SYS_STATE: the landed state."""
     landed = LANDED_TO_MAV[sim.copter.state.landed]
     return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
 
 
-def gps_raw_int(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
+def gps_raw_int(sim: SimHost, mav: mavlink.MAVLink) -> Msg:
     """GPS_RAW_INT: SITL's simulated u-blox reports an RTK fix with 10 satellites once found."""
     s = sim.copter.state
     found = sim.autopilot.stage >= Boot.GPS
@@ -197,12 +195,12 @@ def gps_raw_int(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
     )
 
 
-def mission_current(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
+def mission_current(sim: SimHost, mav: mavlink.MAVLink) -> Msg:
     """MISSION_CURRENT: the AUTO mission's current item."""
     return mav.mission_current_encode(sim.mission.seq)
 
 
-def home_position(sim: MavSim, mav: mavlink.MAVLink) -> Msg | None:
+def home_position(sim: SimHost, mav: mavlink.MAVLink) -> Msg | None:
     """HOME_POSITION (AMSL, and NED from the EKF origin); none before home is set."""
     ap = sim.autopilot
     if not ap.home_set:
@@ -215,7 +213,7 @@ def home_position(sim: MavSim, mav: mavlink.MAVLink) -> Msg | None:
                                     int(sim.copter.state.time_s * 1e6))
 
 
-def gps_global_origin(sim: MavSim, mav: mavlink.MAVLink) -> Msg | None:
+def gps_global_origin(sim: SimHost, mav: mavlink.MAVLink) -> Msg | None:
     """GPS_GLOBAL_ORIGIN: the EKF origin; none before the EKF has one."""
     origin = sim.autopilot.ekf_origin
     if origin is None:
@@ -225,14 +223,14 @@ def gps_global_origin(sim: MavSim, mav: mavlink.MAVLink) -> Msg | None:
                                         int(sim.copter.state.time_s * 1e6))
 
 
-def ekf_status_report(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
+def ekf_status_report(sim: SimHost, mav: mavlink.MAVLink) -> Msg:
     """EKF_STATUS_REPORT: the flags as SITL's evolve through the boot."""
     flags = sim.autopilot.ekf_flags()
     var = 0.05 if flags else 1.0
     return mav.ekf_status_report_encode(flags, var, var, var, var, 0.0, 0.0)
 
 
-def autopilot_version(sim: MavSim, mav: mavlink.MAVLink) -> Msg:
+def autopilot_version(sim: SimHost, mav: mavlink.MAVLink) -> Msg:
     """AUTOPILOT_VERSION: the capabilities a GCS checks."""
     return mav.autopilot_version_encode(
         CAPABILITIES, (4 << 24) | (5 << 16) | (7 << 8) | 255, 0, 0, 0, [0] * 8, [0] * 8,
@@ -258,6 +256,6 @@ ENCODERS: dict[int, Encoder] = {
 }
 
 
-def encode(sim: MavSim, mav: mavlink.MAVLink, mid: int) -> Msg | None:
+def encode(sim: SimHost, mav: mavlink.MAVLink, mid: int) -> Msg | None:
     """Message ``mid`` now, or None when it does not exist yet; KeyError for an unknown id."""
     return ENCODERS[mid](sim, mav)
