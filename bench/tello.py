@@ -43,15 +43,15 @@ async def main() -> None:
         rtt = []
         for _ in range(200):
             t0 = time.perf_counter()
-            reply = await v._exchange("battery?", 1.0)
+            reply = await v.link.exchange("battery?", 1.0)
             rtt.append(time.perf_counter() - t0)
             assert reply is not None
         rtt.sort()
         print(f"read round trip (battery?): median {1e3 * statistics.median(rtt):.2f} ms, "
               f"p95 {1e3 * rtt[int(0.95 * len(rtt))]:.2f} ms")
-        n0 = v._state_n
+        n0 = v.link.state_n
         await asyncio.sleep(2.0)
-        print(f"state stream: {(v._state_n - n0) / 2.0:.1f} Hz")
+        print(f"state stream: {(v.link.state_n - n0) / 2.0:.1f} Hz")
 
         sent0, sim0, busy0 = len(v.sent), emu.sim_s, emu.busy_s
         t0 = time.perf_counter()
