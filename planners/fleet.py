@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import networkx as nx
@@ -29,7 +29,6 @@ from planners.fleet_legs import (
     Insertion,
     commit,
     insertion,
-    lower_bound,
     move_away,
 )
 from planners.fleet_model import (
@@ -41,36 +40,15 @@ from planners.fleet_model import (
     Rejection,
     Reservation,
 )
+from planners.fleet_strategy import StrategyInfo, best_insertion, evict, registered, strategy
 from planners.reservations import FOREVER, Book
-
-Strategy = Callable[[FleetNetwork, Book, list[DroneState], list[Order]], list[Rejection]]
-
-
-@dataclass(frozen=True, slots=True)
-class StrategyInfo:
-    name: str
-    summary: str
-    run: Strategy
-
-
-_STRATEGIES: dict[str, StrategyInfo] = {}
-
-
-def strategy(name: str, summary: str) -> Callable[[Strategy], Strategy]:
-    """Decorator: register a fleet strategy under ``name``."""
-
-    def deco(fn: Strategy) -> Strategy:
-        _STRATEGIES[name] = StrategyInfo(name, summary, fn)
-        return fn
-
-    return deco
 
 
 def strategies() -> list[StrategyInfo]:
     """Every registered strategy (``batch`` registers on first use)."""
     import planners.fleet_opt  # noqa: F401  (registers "batch")
 
-    return list(_STRATEGIES.values())
+    return registered()
 
 
 DEFAULT_STRATEGY = "greedy"
@@ -124,20 +102,6 @@ def _start(net: FleetNetwork, book: Book, drones: Sequence[Drone]) -> list[Drone
     return states
 
 
-def evict(net: FleetNetwork, book: Book, states: list[DroneState], order: Order) -> bool:
-    """Move the idle drones standing on ``order``'s source or destination off it, so that
-    another may land there (a drone stays put after its last flight, holding its slot).
-    True when one moved."""
-    moved = False
-    for st in states:
-        if st.node in (order.source, order.destination):
-            ins = move_away(net, book, st, {order.source, order.destination})
-            if ins is not None:
-                commit(book, st, ins)
-                moved = True
-    return moved
-
-
 def _result(name: str, book: Book, states: list[DroneState], rejected: list[Rejection],
             count: int, ms: float, orders: Sequence[Order]) -> FleetPlan:
     ready = {o.id: o.ready_s for o in orders}
@@ -159,28 +123,6 @@ def _result(name: str, book: Book, states: list[DroneState], rejected: list[Reje
     return FleetPlan(strategy=name, assignments=tuple(r[2] for r in rows),
                      rejected=tuple(rejected), reservations=tuple(res), orders=count,
                      delivery_s=delivery, makespan_s=makespan, plan_ms=ms)
-
-
-def best_insertion(net: FleetNetwork, book: Book, states: list[DroneState],
-                   order: Order) -> tuple[DroneState, Insertion] | str:
-    """The drone whose insertion of ``order`` touches down first, or the nearest drone's reason.
-
-    Drones are tried by a lower bound of their touchdown; once the best found is no later than
-    the next bound, the rest cannot win."""
-    ranked = sorted(states, key=lambda s: (lower_bound(net, s, order), s.drone.id))
-    best: tuple[DroneState, Insertion] | None = None
-    why: list[str] = []
-    for st in ranked:
-        if best is not None and lower_bound(net, st, order) >= best[1].touchdown_s:
-            break
-        got = insertion(net, book, st, order)
-        if isinstance(got, str):
-            why.append(f"{st.drone.id}: {got}")
-        elif best is None or got.touchdown_s < best[1].touchdown_s:
-            best = (st, got)
-    if best is None:
-        return "no drone can serve it (" + "; ".join(why[:2]) + ")"
-    return best
 
 
 @strategy("greedy", "each order by ready time to the drone that delivers it first")

@@ -21,7 +21,6 @@ import math
 
 import numpy as np
 
-from planners.fleet import best_insertion, evict, strategy
 from planners.fleet_legs import (
     DroneState,
     FleetNetwork,
@@ -31,6 +30,7 @@ from planners.fleet_legs import (
     lower_bound,
 )
 from planners.fleet_model import Order, Rejection
+from planners.fleet_strategy import best_insertion, evict, strategy
 from planners.reservations import Book
 
 BATCH = 50

@@ -31,14 +31,11 @@ back-end then plans on the request's corridor instead (planners.milp_corridor).
 from __future__ import annotations
 
 import itertools
-import os
-import sys
 import warnings
 from dataclasses import dataclass, field
 
 import networkx as nx
 import numpy as np
-import scipy.sparse as sp
 
 from planners.energy import (
     DroneProfile,
@@ -47,40 +44,13 @@ from planners.energy import (
     flight_time,
     time_from_empty,
 )
+from planners.milp_rows import T_MARGIN, Rows, add, quiet_highs_banner, scale
 from planners.plan import Plan, PlanResult, Request
 from planners.registry import Planner, make_planner, register
 from planners.timeline import Schedule, overlaps, path_data, request_problem, stay, timed, timeline
 
 MAX_NODES = 30
 MAX_EDGES = 120
-# Slack (s) kept from busy-window edges, so HiGHS's 1e-7 feasibility tolerance cannot land a
-# recomputed plan a hair inside a window.
-_T_MARGIN = 1e-5
-
-
-_banner_done = False
-
-
-def _quiet_highs_banner() -> None:
-    """Create the process's first HiGHS object with stdout muted: HiGHS prints its banner on
-    file descriptor 1 when the first one is made, which would corrupt ``--json`` output."""
-    global _banner_done
-    if _banner_done:
-        return
-    import highspy
-
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
-            highspy.Highs()
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-    _banner_done = True
-
-
 def too_large(graph: nx.Graph) -> str | None:
     """Why ``graph`` is too large for milp, or None when it is small enough."""
     n, m = graph.number_of_nodes(), graph.number_of_edges()
@@ -203,7 +173,7 @@ class MilpPlanner:
         nw = len(wins)
         X, MODE, SIDE = 0, na, na + n
         S, T, A, BB, W = 0, n, 2 * n, 3 * n, 4 * n
-        rows = _Rows()
+        rows = Rows()
         into: list[list[int]] = [[] for _ in range(n)]
         outof: list[list[int]] = [[] for _ in range(n)]
         for k, (u, v, _, _) in enumerate(arcs):
@@ -220,32 +190,32 @@ class MilpPlanner:
 
         def q(v: int) -> dict[tuple[str, int], float]:
             """Lift-off SoC at v."""
-            return _add({("C", S + v): 1.0, ("C", A + v): 1.0, ("C", BB + v): 1.0}, z(v, -sc))
+            return add({("C", S + v): 1.0, ("C", A + v): 1.0, ("C", BB + v): 1.0}, z(v, -sc))
 
         def tau(v: int) -> dict[tuple[str, int], float]:
             """Lift-off time at v."""
-            return _add({("C", T + v): 1.0, ("C", W + v): 1.0, ("C", A + v): inv_a[v],
+            return add({("C", T + v): 1.0, ("C", W + v): 1.0, ("C", A + v): inv_a[v],
                          ("C", BB + v): inv_b[v]}, z(v, stop_s))
 
         for v in range(n):
             flow = {("B", X + k): 1.0 for k in outof[v]}
-            flow = _add(flow, {("B", X + k): -1.0 for k in into[v]})
+            flow = add(flow, {("B", X + k): -1.0 for k in into[v]})
             rows.eq(flow, 1.0 if v == s_i else -1.0 if v == d_i else 0.0)
             rows.le({("B", X + k): 1.0 for k in into[v]}, 1.0)
-            rows.le(_add({("C", A + v): 1.0}, z(v, -charger[v])), 0.0)
-            rows.le(_add({("C", BB + v): 1.0}, z(v, -charger[v])), 0.0)
-            rows.le(_add({("C", W + v): 1.0}, z(v, -horizon)), 0.0)
+            rows.le(add({("C", A + v): 1.0}, z(v, -charger[v])), 0.0)
+            rows.le(add({("C", BB + v): 1.0}, z(v, -charger[v])), 0.0)
+            rows.le(add({("C", W + v): 1.0}, z(v, -horizon)), 0.0)
             rows.le({("C", A + v): 1.0, ("B", MODE + v): -1.0}, 0.0)
             # CC first: CV amount >= q - knee unless in all-CV mode (b cancels out of q - b).
-            rows.le(_add(q(v), {("C", BB + v): -1.0, ("B", MODE + v): 1.0}), 1.0 + prof.cv_knee)
-            rows.le(_add({("C", S + v): -1.0}, z(v, sc)), -res)
+            rows.le(add(q(v), {("C", BB + v): -1.0, ("B", MODE + v): 1.0}), 1.0 + prof.cv_knee)
+            rows.le(add({("C", S + v): -1.0}, z(v, sc)), -res)
             rows.le(q(v), 1.0)
             rows.le({("C", S + v): 1.0}, 1.0)
             rows.le({("C", T + v): -1.0}, 0.0)
             rows.le(tau(v), horizon)
         for c in copies.values():  # copies used in order (no symmetric branching)
             for k in range(len(c) - 1):
-                rows.le(_add({("B", X + j): 1.0 for j in into[c[k + 1]]},
+                rows.le(add({("B", X + j): 1.0 for j in into[c[k + 1]]},
                              {("B", X + j): -1.0 for j in into[c[k]]}), 0.0)
         rows.eq({("C", S + s_i): 1.0}, request.soc)
         rows.eq({("C", T + s_i): 1.0}, 0.0)
@@ -254,17 +224,17 @@ class MilpPlanner:
             sv, qu = {("C", S + v): 1.0}, q(u)
             # s_v = q_u - e on a flown leg; SoC lies in [reserve, 1], so these M are tight.
             m_up, m_dn = 1.0 - res + e, max(1.0 - res - e, 0.0)
-            rows.le(_add(_add(sv, _scale(qu, -1.0)), {("B", X + k): m_up}), m_up - e)
-            rows.le(_add(_add(_scale(sv, -1.0), qu), {("B", X + k): m_dn}), m_dn + e)
+            rows.le(add(add(sv, scale(qu, -1.0)), {("B", X + k): m_up}), m_up - e)
+            rows.le(add(add(scale(sv, -1.0), qu), {("B", X + k): m_dn}), m_dn + e)
             tv, tu = {("C", T + v): 1.0}, tau(u)
-            rows.le(_add(_add(_scale(tv, -1.0), tu), {("B", X + k): m_t}), m_t - f)
-            rows.le(_add(_add(tv, _scale(tu, -1.0)), {("B", X + k): m_t}), m_t + f)
+            rows.le(add(add(scale(tv, -1.0), tu), {("B", X + k): m_t}), m_t - f)
+            rows.le(add(add(tv, scale(tu, -1.0)), {("B", X + k): m_t}), m_t + f)
         for k, (v, w0, w1) in enumerate(wins):
             m_w = 2.0 * horizon + abs(w0) + abs(w1)
             side = {("B", SIDE + k): m_w}  # side 1: lift off before w0
-            rows.le(_add(_add(tau(v), side), z(v, m_w)), w0 - _T_MARGIN + 2.0 * m_w)
-            touch = _add({("C", T + v): -1.0}, z(v, -stop_s))
-            rows.le(_add(_add(touch, _scale(side, -1.0)), z(v, m_w)), -(w1 + _T_MARGIN) + m_w)
+            rows.le(add(add(tau(v), side), z(v, m_w)), w0 - T_MARGIN + 2.0 * m_w)
+            touch = add({("C", T + v): -1.0}, z(v, -stop_s))
+            rows.le(add(add(touch, scale(side, -1.0)), z(v, m_w)), -(w1 + T_MARGIN) + m_w)
         nb, nc = na + n + nw, 5 * n
         eq_m, le_m = rows.matrices(nb, nc, eq=True), rows.matrices(nb, nc, eq=False)
         xb = cp.Variable(nb, boolean=True)
@@ -275,7 +245,7 @@ class MilpPlanner:
             le_m[0] @ xb + le_m[1] @ xc <= le_m[2],
         ])
         status = ""
-        _quiet_highs_banner()
+        quiet_highs_banner()
         for tol in (1e-8, None):  # tight first; HiGHS's defaults if it rejects its own answer
             opts = {} if tol is None else {"primal_feasibility_tolerance": tol,
                                            "mip_feasibility_tolerance": tol}
@@ -363,53 +333,6 @@ class MilpPlanner:
             return (f"deadline {request.deadline_s:g} s unreachable: best arrival "
                     f"{plan.arrive_s:.1f} s")
         return plan
-
-
-Row = dict[tuple[str, int], float]
-
-
-def _add(a: Row, b: Row) -> Row:
-    """Sum of two sparse rows."""
-    out = dict(a)
-    for key, val in b.items():
-        out[key] = out.get(key, 0.0) + val
-    return out
-
-
-def _scale(a: Row, c: float) -> Row:
-    return {key: c * val for key, val in a.items()}
-
-
-class _Rows:
-    """Linear rows over the binary ("B") and continuous ("C") vectors, as sparse matrices."""
-
-    def __init__(self) -> None:
-        self._rows: dict[bool, list[tuple[Row, float]]] = {True: [], False: []}
-
-    def eq(self, row: Row, rhs: float) -> None:
-        self._rows[True].append((row, rhs))
-
-    def le(self, row: Row, rhs: float) -> None:
-        self._rows[False].append((row, rhs))
-
-    def matrices(self, nb: int, nc: int, *, eq: bool) -> tuple[sp.csr_matrix, sp.csr_matrix,
-                                                               np.ndarray]:
-        """(binary part, continuous part, right-hand side) of the eq or le rows."""
-        trip: dict[str, tuple[list[int], list[int], list[float]]] = {
-            "B": ([], [], []), "C": ([], [], [])}
-        rhs = []
-        for r, (row, b) in enumerate(self._rows[eq]):
-            rhs.append(b)
-            for (kind, col), val in row.items():
-                if val != 0.0:
-                    ri, ci, vi = trip[kind]
-                    ri.append(r)
-                    ci.append(col)
-                    vi.append(val)
-        m = len(rhs)
-        mb = sp.csr_matrix((trip["B"][2], (trip["B"][0], trip["B"][1])), shape=(m, nb))
-        mc = sp.csr_matrix((trip["C"][2], (trip["C"][0], trip["C"][1])), shape=(m, nc))
-        return mb, mc, np.array(rhs)
 
 
 @register("milp", f"one MILP (cvxpy + HiGHS): the whole network up to {MAX_NODES} nodes, "

@@ -34,7 +34,7 @@ import numpy as np
 from planners.corridor import Corridor, corridor
 from planners.energy import DroneProfile, charge_time, drain_rate, flight_soc, flight_time
 from planners.exact_rules import trip_floor
-from planners.milp import _T_MARGIN, Row, _add, _quiet_highs_banner, _Rows, _scale
+from planners.milp_rows import T_MARGIN, Row, Rows, add, quiet_highs_banner, scale
 from planners.mixed import MixedPlanner
 from planners.plan import Plan, PlanResult, Request
 from planners.stops import detour_path
@@ -116,7 +116,7 @@ class CorridorMilpPlanner:
         the landings and the charging that length needs at the fastest rate) grows with the
         length, so bisect for the length where it reaches ``arrive_s``."""
         drain = drain_rate(self.profile, request.payload_kg)
-        rate = self._mixed._max_rate
+        rate = self._mixed.network.max_rate
         lo, hi = 0.0, (arrive_s - request.depart_s) * self.profile.speed_mps
         if trip_floor(self.profile, request, hi, drain, rate) <= arrive_s:
             return hi
@@ -160,20 +160,20 @@ class CorridorMilpPlanner:
         SIG, TAU = 5 * n, 5 * n + na  # per arc (flow form): SoC and time at its lift-off
         inv_a = [1.0 / r for r in rates]
         inv_b = [x / prof.cv_slow for x in inv_a]
-        rows = _Rows()
+        rows = Rows()
 
         def y(v: int, c: float = 1.0) -> Row:
             return {} if v in (s_i, d_i) else {("B", Y + v): c}
 
         def q(v: int) -> Row:
-            return _add({("C", S + v): 1.0, ("C", A + v): 1.0, ("C", BB + v): 1.0}, y(v, -sc))
+            return add({("C", S + v): 1.0, ("C", A + v): 1.0, ("C", BB + v): 1.0}, y(v, -sc))
 
         def tau(v: int) -> Row:
-            return _add({("C", T + v): 1.0, ("C", W + v): 1.0, ("C", A + v): inv_a[v],
+            return add({("C", T + v): 1.0, ("C", W + v): 1.0, ("C", A + v): inv_a[v],
                          ("C", BB + v): inv_b[v]}, y(v, stop_s))
 
         for v in range(n):
-            flow = _add({("B", X + k): 1.0 for k in outof[v]},
+            flow = add({("B", X + k): 1.0 for k in outof[v]},
                         {("B", X + k): -1.0 for k in into[v]})
             rows.eq(flow, 1.0 if v == s_i else -1.0 if v == d_i else 0.0)
             rows.le({("B", X + k): 1.0 for k in into[v]}, 1.0)
@@ -182,17 +182,17 @@ class CorridorMilpPlanner:
                     rows.eq({("C", col + v): 1.0}, 0.0)
                 rows.eq({("B", Y + v): 1.0}, 0.0)
             else:
-                rows.le(_add(y(v), {("B", X + k): -1.0 for k in into[v]}), 0.0)
-                rows.le(_add({("C", A + v): 1.0}, y(v, -charger[v])), 0.0)
-                rows.le(_add({("C", BB + v): 1.0}, y(v, -charger[v])), 0.0)
-                rows.le(_add({("C", W + v): 1.0}, y(v, -horizon)), 0.0)
+                rows.le(add(y(v), {("B", X + k): -1.0 for k in into[v]}), 0.0)
+                rows.le(add({("C", A + v): 1.0}, y(v, -charger[v])), 0.0)
+                rows.le(add({("C", BB + v): 1.0}, y(v, -charger[v])), 0.0)
+                rows.le(add({("C", W + v): 1.0}, y(v, -horizon)), 0.0)
             rows.le({("C", A + v): 1.0, ("B", MODE + v): -1.0}, 0.0)
-            rows.le(_add(q(v), {("C", BB + v): -1.0, ("B", MODE + v): 1.0}), 1.0 + prof.cv_knee)
+            rows.le(add(q(v), {("C", BB + v): -1.0, ("B", MODE + v): 1.0}), 1.0 + prof.cv_knee)
             if self.flow and v != s_i:
-                rows.le(_add(_add({("C", S + v): -1.0}, y(v, sc)),
+                rows.le(add(add({("C", S + v): -1.0}, y(v, sc)),
                              {("B", X + k): res for k in into[v]}), 0.0)
             else:
-                rows.le(_add({("C", S + v): -1.0}, y(v, sc)), -res)
+                rows.le(add({("C", S + v): -1.0}, y(v, sc)), -res)
             rows.le(q(v), 1.0)
             rows.le({("C", S + v): 1.0}, 1.0)
             rows.le({("C", T + v): -1.0}, 0.0)
@@ -204,15 +204,15 @@ class CorridorMilpPlanner:
             # sum over its in-arcs, its lift-off the sum over its out-arcs; no big-M.
             for v in range(n):
                 if v != s_i:
-                    rows.eq(_add({("C", S + v): 1.0},
+                    rows.eq(add({("C", S + v): 1.0},
                                  {key: val for k in into[v] for key, val in (
                                      (("C", SIG + k), -1.0), (("B", X + k), arcs[k][3]))}), 0.0)
-                    rows.eq(_add({("C", T + v): 1.0},
+                    rows.eq(add({("C", T + v): 1.0},
                                  {key: val for k in into[v] for key, val in (
                                      (("C", TAU + k), -1.0), (("B", X + k), -arcs[k][2]))}), 0.0)
                 if v != d_i:
-                    rows.eq(_add(q(v), {("C", SIG + k): -1.0 for k in outof[v]}), 0.0)
-                    rows.eq(_add(tau(v), {("C", TAU + k): -1.0 for k in outof[v]}), 0.0)
+                    rows.eq(add(q(v), {("C", SIG + k): -1.0 for k in outof[v]}), 0.0)
+                    rows.eq(add(tau(v), {("C", TAU + k): -1.0 for k in outof[v]}), 0.0)
             for k, (_, _, _, e) in enumerate(arcs):
                 rows.le({("C", SIG + k): 1.0, ("B", X + k): -1.0}, 0.0)
                 rows.le({("C", SIG + k): -1.0, ("B", X + k): e + res}, 0.0)
@@ -220,18 +220,18 @@ class CorridorMilpPlanner:
         for k, (u, v, f, e) in enumerate([] if self.flow else arcs):
             sv, qu = {("C", S + v): 1.0}, q(u)
             m_up, m_dn = 1.0 - res + e, max(1.0 - res - e, 0.0) + 1.0
-            rows.le(_add(_add(sv, _scale(qu, -1.0)), {("B", X + k): m_up}), m_up - e)
-            rows.le(_add(_add(_scale(sv, -1.0), qu), {("B", X + k): m_dn}), m_dn + e)
+            rows.le(add(add(sv, scale(qu, -1.0)), {("B", X + k): m_up}), m_up - e)
+            rows.le(add(add(scale(sv, -1.0), qu), {("B", X + k): m_dn}), m_dn + e)
             m_t = horizon + f
             tv, tu = {("C", T + v): 1.0}, tau(u)
-            rows.le(_add(_add(_scale(tv, -1.0), tu), {("B", X + k): m_t}), m_t - f)
-            rows.le(_add(_add(tv, _scale(tu, -1.0)), {("B", X + k): m_t}), m_t + f)
+            rows.le(add(add(scale(tv, -1.0), tu), {("B", X + k): m_t}), m_t - f)
+            rows.le(add(add(tv, scale(tu, -1.0)), {("B", X + k): m_t}), m_t + f)
         for k, (v, w0, w1) in enumerate(wins):
             m_w = 2.0 * horizon + abs(w0) + abs(w1)
             side = {("B", SIDE + k): m_w}  # side 1: lift off before w0
-            rows.le(_add(_add(tau(v), side), y(v, m_w)), w0 - _T_MARGIN + 2.0 * m_w)
-            touch = _add({("C", T + v): -1.0}, y(v, -stop_s))
-            rows.le(_add(_add(touch, _scale(side, -1.0)), y(v, m_w)), -(w1 + _T_MARGIN) + m_w)
+            rows.le(add(add(tau(v), side), y(v, m_w)), w0 - T_MARGIN + 2.0 * m_w)
+            touch = add({("C", T + v): -1.0}, y(v, -stop_s))
+            rows.le(add(add(touch, scale(side, -1.0)), y(v, m_w)), -(w1 + T_MARGIN) + m_w)
         nb, nc = na + 2 * n + nw, 5 * n + (2 * na if self.flow else 0)
         eq_m, le_m = rows.matrices(nb, nc, eq=True), rows.matrices(nb, nc, eq=False)
         xb = cp.Variable(nb, boolean=True)
@@ -254,7 +254,7 @@ class CorridorMilpPlanner:
         total = cost_b @ xb + cost_c @ xc
         cons.append(xc[T + d_i] == total)
         problem = cp.Problem(cp.Minimize(total), cons)
-        _quiet_highs_banner()
+        quiet_highs_banner()
         # The incumbent as HiGHS's starting point: its binaries fixed, the rest from that LP.
         pos = {(arc[0], arc[1]): k for k, arc in enumerate(arcs)}
         fixed = np.zeros(nb)

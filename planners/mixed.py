@@ -64,10 +64,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import networkx as nx
-import numpy as np
 
 from planners.energy import DroneProfile, flight_soc
 from planners.levels import SHARED, LevelSolver, repair_waits
+from planners.mixed_network import MixedNetwork, lower_bound, relocate
 from planners.plan import Plan, PlanResult, Request
 from planners.registry import register
 from planners.stops import choose_stops, detour_path
@@ -100,24 +100,12 @@ class MixedPlanner:
     relocate: int = 2  # passes moving stops to better rooftops (csgraph Dijkstra); 0: off
     last_resort: bool = True  # plan with ``exact`` when the candidate stage finds nothing
     name: str = "mixed"
-    _pos: dict[str, tuple[float, float, float]] = field(init=False, repr=False)
-    _max_edge: float = field(init=False, repr=False)
-    _max_rate: float = field(init=False, repr=False)
-    _csr_cache: Any = field(default=None, init=False, repr=False)
-    _dst_cache: Any = field(default=None, init=False, repr=False)
+    network: MixedNetwork = field(init=False, repr=False)  # positions, CSR, Dijkstra cache
     levels: LevelSolver = field(default=SHARED, repr=False)  # the LPs (shared, locked)
     _exact: Any = field(default=None, init=False, repr=False)
-    _adj: dict[str, set[str]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self._pos = {n: (float(d["x"]), float(d["y"]), float(d["z"]))
-                     for n, d in self.graph.nodes(data=True)}
-        self._max_edge = max((float(d["length"]) for _, _, d in self.graph.edges(data=True)),
-                             default=0.0)
-        rates = [self.profile.charge_per_s if p.charge_per_s is None else p.charge_per_s
-                 for p in (d["pad"] for _, d in self.graph.nodes(data=True)) if p.charger]
-        self._max_rate = max(rates, default=self.profile.charge_per_s)
-        self._adj = {u: set(nbrs) for u, nbrs in self.graph.adjacency()}
+        self.network = MixedNetwork(self.graph, self.profile)
 
     # -- candidate paths ------------------------------------------------------------------
     def _paths(self, request: Request) -> Iterator[list[str]]:
@@ -142,21 +130,21 @@ class MixedPlanner:
             n = used.get((u, v))
             return length * (1.0 + self.penalty * n) if n else length
 
-        px, py, pz = self._pos[dst]
+        px, py, pz = self.network.pos[dst]
 
         def line(u: str, _v: str) -> float:
-            x, y, z = self._pos[u]
+            x, y, z = self.network.pos[u]
             return math.sqrt((x - px) ** 2 + (y - py) ** 2 + (z - pz) ** 2)
 
         def exact(u: str, _v: str) -> float:
             return to_dst[index[u]]
 
-        index = self._csr()[2]
+        index = self.network.csr()[2]
         to_dst: list[float] = []
 
         # When every edge fits the tightest battery limit, the plain "length" attribute is the
         # weight: networkx then skips a Python call per edge.
-        plain = self._max_edge * per_m <= min(first, full) - prof.stop_soc
+        plain = self.network.max_edge * per_m <= min(first, full) - prof.stop_soc
         seen: set[tuple[str, ...]] = set()
         for k in range(self.candidates):
             try:
@@ -166,7 +154,7 @@ class MixedPlanner:
                 # lower bound for the restricted and penalised weights (they only hide or
                 # lengthen edges) and consistent, so A* stays optimal and expands much less.
                 if k == 1:
-                    to_dst = self._from_dst(dst)[0].tolist()
+                    to_dst = self.network.from_dst(dst)[0].tolist()
                 path = nx.astar_path(G, src, dst, heuristic=line if k == 0 else exact,
                                      weight="length" if plain and k == 0 else weight)
             except nx.NetworkXNoPath:
@@ -177,19 +165,6 @@ class MixedPlanner:
                 yield path
             for u, v in itertools.pairwise(path):
                 used[(u, v)] = used[(v, u)] = used.get((u, v), 0) + 1
-
-    def _from_dst(self, dst: str) -> tuple[np.ndarray, np.ndarray]:
-        """Network metres and Dijkstra predecessors from ``dst`` to every node, in :meth:`_csr`
-        order (one scipy search, cached for the last destination: A* and relocation share it).
-        """
-        cached = self._dst_cache  # one read: another thread may replace it
-        if cached is None or cached[0] != dst:
-            from scipy.sparse.csgraph import dijkstra
-
-            m, _, index, *_ = self._csr()
-            dist, pred = dijkstra(m, directed=True, indices=index[dst], return_predecessors=True)
-            cached = self._dst_cache = (dst, dist, pred)
-        return cached[1], cached[2]
 
     def _no_path(self, request: Request) -> str:
         src, dst = request.source, request.destination
@@ -205,7 +180,7 @@ class MixedPlanner:
         if self.detours:
             path = detour_path(G, prof, path, request.soc, request.payload_kg,
                                per_hop=self.detours, spans=self.detour_spans,
-                               adj=self._adj)
+                               adj=self.network.adj)
         best = self._on_fixed_path(request, path, budget)
         if self.reroute:
             other = self._reroute(request, path)
@@ -291,114 +266,6 @@ class MixedPlanner:
                     push_stops(frozenset(banned - {idx}), extra=(idx - 1,))
         return best
 
-    def _csr(self) -> tuple[Any, list[str], dict[str, int], np.ndarray, np.ndarray, np.ndarray]:
-        """The network as a CSR matrix of lengths (built on first use) and node arrays."""
-        if self._csr_cache is None:
-            from scipy.sparse import csr_matrix
-
-            nodes = list(self.graph.nodes)
-            index = {v: i for i, v in enumerate(nodes)}
-            rows, cols, vals = [], [], []
-            for u, v, d in self.graph.edges(data=True):
-                i, j = index[u], index[v]
-                rows += [i, j]
-                cols += [j, i]
-                vals += [float(d["length"]), float(d["length"])]
-            m = csr_matrix((vals, (rows, cols)), shape=(len(nodes), len(nodes)))
-            pads = [self.graph.nodes[v]["pad"] for v in nodes]
-            charger = np.array([p.charger for p in pads])
-            rate = np.array([self.profile.charge_per_s if p.charge_per_s is None
-                             else p.charge_per_s for p in pads])
-            busy = np.array([bool(p.busy) for p in pads])
-            self._csr_cache = (m, nodes, index, charger, rate, busy)
-        return self._csr_cache
-
-    def _relocate(
-        self, request: Request, plan: Plan, *, allow_busy: bool = False, drop: int | None = None
-    ) -> list[str] | None:
-        """Move each stop, in turn, to the best charger between its neighbouring anchors.
-
-        One pass of coordinate descent with the "just enough" costs: for stop j between anchors
-        p and q (the previous and next stop, or the ends), ``scipy.sparse.csgraph.dijkstra``
-        from p and from q (bounded by a battery's range) gives every rooftop's route distance,
-        and the cost of landing there instead (flight, landing, charging at p and there) is
-        evaluated for all rooftops at once; the best replaces the stop. Returns the new path,
-        or None when nothing moved or edges are too long to ignore. Busy pads are candidates
-        only with ``allow_busy`` (the windows are then checked on the new path). ``drop`` removes
-        that stop first, so that its neighbours can move to cover its legs with one stop less.
-        """
-        from scipy.sparse.csgraph import dijkstra
-
-        prof = self.profile
-        per_m = flight_soc(prof, 1.0, request.payload_kg)
-        if not plan.stops or per_m <= 0 or (
-                self._max_edge * per_m > min(request.soc, 1.0) - prof.reserve - prof.stop_soc):
-            return None
-        m, nodes, index, charger, rate, busy = self._csr()
-        res, sc, speed = prof.reserve, prof.stop_soc, prof.speed_mps
-        reach = (1.0 - res) / per_m
-        knee, slow = prof.cv_knee, prof.cv_slow
-
-        def t_empty(x: np.ndarray, r: np.ndarray) -> np.ndarray:
-            x = np.clip(x, 0.0, 1.0)
-            return np.where(x <= knee, x / r, knee / r + (x - knee) / (r * slow))
-
-        stops = [index[s.node] for k, s in enumerate(plan.stops) if k != drop]
-        anchors = [index[plan.source], *stops, index[plan.destination]]
-        arr_p = request.soc  # SoC on arrival at anchor p (the source: its departure SoC)
-        moved = drop is not None
-        legs: dict[tuple[int, int], list[int]] = {}
-        with np.errstate(invalid="ignore"):  # inf - inf off both disks: masked out
-            for j in range(1, len(anchors) - 1):
-                p, q = anchors[j - 1], anchors[j + 1]
-                dp, pp = dijkstra(m, indices=p, limit=reach, return_predecessors=True)
-                if q == index[plan.destination]:  # the search shared with A*
-                    dq, pq = self._from_dst(plan.destination)
-                    dq = np.where(dq <= reach, dq, np.inf)
-                else:
-                    dq, pq = dijkstra(m, indices=q, limit=reach, return_predecessors=True)
-                ok = np.isfinite(dp) & np.isfinite(dq) & charger & (allow_busy | ~busy)
-                ok[[p, q]] = False
-                last = j + 1 == len(anchors) - 1
-                e_in, e_out = dp * per_m, dq * per_m
-                if j == 1:
-                    dep_p = np.full(len(nodes), request.soc)
-                    ch_p = np.zeros(len(nodes))
-                else:
-                    dep_p = np.maximum(arr_p, e_in + res + sc)
-                    ch_p = t_empty(dep_p, np.full(len(nodes), rate[p])) - t_empty(
-                        np.full(len(nodes), arr_p), np.full(len(nodes), rate[p]))
-                arr_w = dep_p - e_in - sc
-                need = e_out + res + (0.0 if last else sc)
-                dep_w = np.maximum(arr_w, need)
-                ok &= (arr_w >= res - 1e-12) & (dep_w <= 1.0) & (dep_p <= 1.0)
-                if not ok.any():
-                    return None
-                cost = (dp + dq) / speed + ch_p + t_empty(dep_w, rate) - t_empty(arr_w, rate)
-                cost = np.where(ok, cost, np.inf)
-                w = anchors[j]
-                best_w = int(np.argmin(cost))
-                if ok[w] and cost[best_w] >= cost[w] - 1e-9:
-                    best_w = w
-                if best_w != w:
-                    moved = True
-                    anchors[j] = best_w
-                legs[(p, best_w)] = _walk(pp, p, best_w)
-                legs[(best_w, q)] = list(reversed(_walk(pq, q, best_w)))
-                arr_p = float(arr_w[best_w])  # the next stop's p lands here with this SoC
-        if not moved:
-            return None
-        out = [plan.source]
-        for a, b in itertools.pairwise(anchors):
-            leg = legs.get((a, b))
-            if leg is None:
-                dist, pred = dijkstra(m, indices=a, return_predecessors=True)
-                if not np.isfinite(dist[b]):
-                    return None
-                leg = _walk(pred, a, b)
-            out.extend(nodes[i] for i in leg[1:])
-        return out
-
     def _reroute(self, request: Request, path: list[str]) -> list[str]:
         """Fly the shortest path between consecutive stops the DP picks on ``path``.
 
@@ -407,13 +274,13 @@ class MixedPlanner:
         """
         G, prof = self.graph, self.profile
         per_m = flight_soc(prof, 1.0, request.payload_kg)
-        if self._max_edge * per_m > min(request.soc, 1.0) - prof.reserve - prof.stop_soc:
+        if self.network.max_edge * per_m > min(request.soc, 1.0) - prof.reserve - prof.stop_soc:
             return path
         data = path_data(G, prof, path, request.payload_kg)
         chosen = choose_stops(G, prof, data, request.soc)
         if not chosen or not chosen[0]:
             return path
-        pos = self._pos
+        pos = self.network.pos
 
         def h(u: str, t: str) -> float:
             return math.dist(pos[u], pos[t])
@@ -441,29 +308,6 @@ class MixedPlanner:
             prev = idx
         return modes
 
-    def _lower_bound(self, request: Request, shortest_m: float) -> float | None:
-        """A lower bound on any plan's arrival, from the shortest path's length.
-
-        Any plan flies at least ``shortest_m`` (energy E) and, with k stops, lands with the
-        reserve after charging at least E + k stop_soc + reserve - soc0 in total at no more than
-        the fastest pad's CC rate; each stop adds at most 1 - reserve - stop_soc, so k is at
-        least ceil((E + reserve - soc0) / (1 - reserve - stop_soc)). Valid when no edge is
-        hidden for being too long (the A* path is then the network's shortest).
-        """
-        prof = self.profile
-        per_m = flight_soc(prof, 1.0, request.payload_kg)
-        first = request.soc - prof.reserve
-        if self._max_edge * per_m > min(first, 1.0 - prof.reserve) - prof.stop_soc:
-            return None
-        energy = shortest_m * per_m
-        deficit = energy + prof.reserve - request.soc
-        if deficit <= 0:
-            return request.depart_s + shortest_m / prof.speed_mps
-        per_stop = 1.0 - prof.reserve - prof.stop_soc
-        k = math.ceil(deficit / per_stop - 1e-12)
-        charge = (deficit + k * prof.stop_soc) / self._max_rate
-        return request.depart_s + shortest_m / prof.speed_mps + k * prof.stop_s + charge
-
     # -- request ---------------------------------------------------------------------------
     def plan(self, request: Request) -> PlanResult:
         """The fastest plan this back-end finds for ``request``."""
@@ -484,7 +328,7 @@ class MixedPlanner:
         for path in self._paths(request):
             flight = sum(G.edges[u, v]["length"] for u, v in itertools.pairwise(path))
             if not any_path:
-                bound = self._lower_bound(request, flight)
+                bound = lower_bound(self.network, request, flight)
             any_path = True
             if best is not None and request.depart_s + flight / prof.speed_mps >= best.arrive_s:
                 continue
@@ -501,7 +345,7 @@ class MixedPlanner:
                 relocated = True
                 for allow_busy in (True, False):  # busy pads may still fit between windows
                     for _ in range(self.relocate):
-                        moved = self._relocate(request, best, allow_busy=allow_busy)
+                        moved = relocate(self.network, request, best, allow_busy=allow_busy)
                         if moved is None:
                             break
                         plan = self._on_fixed_path(request, moved, budget)
@@ -509,7 +353,7 @@ class MixedPlanner:
                             break
                         best = plan
                 for drop in range(len(best.stops) if len(best.stops) >= 2 else 0):
-                    moved = self._relocate(request, best, allow_busy=True, drop=drop)
+                    moved = relocate(self.network, request, best, allow_busy=True, drop=drop)
                     if moved is not None:
                         plan = self._on_fixed_path(request, moved, budget)
                         if plan is not None and plan.arrive_s < best.arrive_s - 1e-9:
@@ -550,14 +394,6 @@ class MixedPlanner:
         if not isinstance(got, Plan):
             return reason
         return dataclasses.replace(got, planner=self.name, fallback="exact", solve_ms=0.0)
-
-
-def _walk(pred: np.ndarray, start: int, end: int) -> list[int]:
-    """The node indices from ``start`` to ``end`` along a Dijkstra predecessor array."""
-    out = [end]
-    while out[-1] != start:
-        out.append(int(pred[out[-1]]))
-    return out[::-1]
 
 
 @register("mixed", "A* candidate paths, DP stops, cvxpy/OSQP LP for charge levels and waits")
