@@ -12,7 +12,6 @@ import asyncio
 import contextlib
 import threading
 from collections.abc import Iterable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -23,6 +22,7 @@ from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
 from textual.widgets import Footer, Header, Input, TabbedContent, TabPane
 
+from gcs.tui.base import GcsSetup
 from gcs.tui.battery import BatteryGauge
 from gcs.tui.commandbar import (
     CommandBar,
@@ -42,28 +42,11 @@ from gcs.tui.pads import PadDispatch
 from gcs.tui.plantable import CompareTable, PlanTable, clock
 from gcs.tui.scene import Scene
 from gcs.tui.telemetry import TelemetryPanel
-from maps import CityMap
-from planners import DroneProfile, Infeasible, Plan, PlanResult, Request, RequestError
+from planners import Infeasible, Plan, PlanResult, Request, RequestError
 
 if TYPE_CHECKING:
     from gcs.tui.vehicles import VehiclesPanel
 
-
-
-@dataclass(frozen=True, slots=True)
-class GcsSetup:
-    """What the ground station opens on."""
-
-    city: CityMap
-    graph: Any  # nx.Graph of the skyway network
-    profile: DroneProfile
-    vehicles: tuple[str, ...] = ("sim",)
-    speedup: float = 1.0
-    source: str = ""
-    destination: str = ""
-    planner: str | None = None
-    connect_timeout_s: float = 90.0  # an ArduPilot cold boot waits for its GPS and EKF
-    show_timings: bool = True  # solve times in the plan summary (off for snapshot tests)
 
 
 def node_names(graph: Any) -> dict[str, str]:
@@ -407,17 +390,21 @@ class SkywayApp(App[None]):
         """Mark a pad busy for a while, or free it again (``gcs.tui.pads``)."""
         self.pads.run(command)
 
-    def _set_graph(self, graph: Any) -> None:
+    def set_graph(self, graph: Any) -> None:
         """Plan on ``graph`` from now on: the planners made for the old network are dropped."""
         with self._planner_lock:
             self.graph = graph
             self._planners.clear()
 
-    def _replan_shown(self) -> None:
+    def replan_shown(self) -> None:
         """Plan the request of the plan shown again, on the current network."""
         if self.request is not None and self.planner_name:
             self.form.show_error(f"planning with {self.planner_name}…")
             self._plan_job(self.planner_name, self.request)
+
+    def cancel_workers(self, group: str) -> None:
+        """Cancel the app's workers of ``group`` (a mission, say)."""
+        self.workers.cancel_group(self, group)
 
     def run_vehicle_command(self, command: VehicleCommand) -> None:
         """Send a command to the selected vehicle (in a worker); refusals are logged."""

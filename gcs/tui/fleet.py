@@ -1,59 +1,32 @@
-"""Connected vehicles as the ground station sees them: one slot per URL, with state, not errors.
+"""The vehicle links controller: connects each vehicle slot (gcs.tui.slots) and keeps it current.
 
 A slot is plain state (URL, vehicle, connection state, latest telemetry); ``Fleet`` connects
-it in a worker and fills it. ``vehicle_options`` gives a simulator the network's origin and pads,
-as ``skyway fly`` does.
+it in a worker and fills it, with state, not errors. ``vehicle_options`` gives a simulator the
+network's origin and pads, as ``skyway fly`` does.
 """
 
 from __future__ import annotations
 
 import contextlib
-import enum
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from textual.widgets import Input
 
+from gcs.tui.base import GroundStation
 from gcs.tui.battery import BatteryGauge
 from gcs.tui.commandbar import VehicleCommand
 from gcs.tui.mapview import Drone, MapView
+from gcs.tui.slots import LinkState, VehicleSlot
 from gcs.tui.telemetry import TelemetryPanel
-from links import BadVehicleUrl, LinkError, Telemetry, Vehicle, VehicleOptions
+from links import BadVehicleUrl, LinkError, VehicleOptions
 from links.simclock import LoopClock
 from links.vehicle import StatusText
 from planners import DroneProfile
 
-if TYPE_CHECKING:
-    from gcs.tui.app import SkywayApp
-
 LINK_STALE_S = 2.0  # no fresh telemetry (or heartbeat) for this long shows the link as lost
 MIN_SPEEDUP, MAX_SPEEDUP = 0.25, 500.0  # the speed control's range (times real time)
-
-
-class LinkState(enum.StrEnum):
-    """A vehicle slot's connection state, shown as it is."""
-
-    CONNECTING = "connecting"
-    CONNECTED = "connected"
-    LOST = "link lost"
-    FAILED = "failed"
-    CLOSED = "closed"
-
-
-@dataclass(slots=True)
-class VehicleSlot:
-    """One vehicle the ground station knows; ``detail`` says why it failed or was lost."""
-
-    key: str
-    url: str
-    state: LinkState = LinkState.CONNECTING
-    detail: str = ""
-    vehicle: Vehicle | None = None
-    telemetry: Telemetry | None = None
-    fresh_at: float = 0.0  # monotonic wall time of the latest new telemetry
-    history: list[float] = field(default_factory=list)
 
 
 def vehicle_options(graph: Any, profile: DroneProfile, *, start: str | None = None,
@@ -71,7 +44,7 @@ class Fleet:
     """The ground station's vehicle links: connect each slot in a worker, stream its
     telemetry, watch for stale links, send command-bar commands, set the sim's speed."""
 
-    def __init__(self, app: SkywayApp) -> None:
+    def __init__(self, app: GroundStation) -> None:
         self.app = app
         self._seq = 0
         self._last_sample: dict[str, float] = {}
@@ -210,7 +183,7 @@ class Fleet:
                                level="error")
             return
         if self.app.runner is not None:
-            self.app.workers.cancel_group(self.app, "mission")
+            self.app.cancel_workers("mission")
             self.app.runner = None
         self.app.run_worker(self._command(slot, command), group="commands",
                            exit_on_error=False)

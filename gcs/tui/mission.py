@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from textual.css.query import NoMatches
 from textual.message import Message
@@ -29,17 +29,15 @@ from gcs.events import (
     Replanned,
     StopReached,
 )
+from gcs.tui.base import GroundStation
 from gcs.tui.battery import BatteryGauge
 from gcs.tui.commandbar import VehicleCommand
-from gcs.tui.fleet import LinkState, VehicleSlot
 from gcs.tui.mapview import MapView
 from gcs.tui.plantable import PlanTable
+from gcs.tui.slots import LinkState, VehicleSlot
 from gcs.tui.telemetry import TelemetryPanel
 from links import LinkError
 from planners import Plan, Request
-
-if TYPE_CHECKING:
-    from gcs.tui.app import SkywayApp
 
 AT_SOURCE_M = 5.0  # the vehicle must stand this close to the source to fly a plan
 
@@ -65,7 +63,7 @@ class MissionEnded(Message):
 class MissionControl:
     """Flies missions for ``app`` and shows their events."""
 
-    def __init__(self, app: SkywayApp) -> None:
+    def __init__(self, app: GroundStation) -> None:
         self.app = app
         self._charging_at: str | None = None
 
@@ -171,7 +169,7 @@ class MissionControl:
     def land_now(self) -> None:
         """Stop the mission and land where the vehicle is."""
         app = self.app
-        app.workers.cancel_group(app, "mission")
+        app.cancel_workers("mission")
         app.runner = None
         app.run_vehicle_command(VehicleCommand("land", (), "land"))
 

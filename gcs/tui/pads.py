@@ -11,18 +11,16 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Iterable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from textual.widgets import Input
 
+from gcs.tui.base import GroundStation
 from gcs.tui.commandbar import PadCommand
 from gcs.tui.mapview import MapView
 from gcs.tui.plantable import clock
 from maps import Pad
 from planners import Plan
-
-if TYPE_CHECKING:
-    from gcs.tui.app import SkywayApp
 
 
 def with_busy(graph: Any, node: str, window: tuple[float, float]) -> Any:
@@ -65,7 +63,7 @@ def stops_meeting(plan: Plan, node: str, window: tuple[float, float], *, after: 
 class PadDispatch:
     """The dispatcher's pad marks for ``app``: what is busy, and until when."""
 
-    def __init__(self, app: SkywayApp) -> None:
+    def __init__(self, app: GroundStation) -> None:
         self.app = app
         self.marked: set[str] = set()  # pads the dispatcher marked busy (shown on the map)
         self.flight_marks: dict[str, float] = {}  # marked mid-flight: node -> end, mission time
@@ -111,12 +109,12 @@ class PadDispatch:
             return
         t0 = self.idle_now()
         window = (t0, t0 + seconds)
-        self.app._set_graph(with_busy(self.app.graph, node, window))
+        self.app.set_graph(with_busy(self.app.graph, node, window))
         plan = self.app.plan
         if plan is not None and stops_meeting(plan, node, window, after=plan.depart_s):
             self.app.log_event(f"pad {node} busy for {seconds:g} s: the plan shown lands there; "
                            "planning again", time_s=t0, level="warn")
-            self.app._replan_shown()
+            self.app.replan_shown()
         else:
             self.app.log_event(f"pad {node} busy for {seconds:g} s "
                            f"({clock(window[0])}–{clock(window[1])}): the next plan avoids it",
@@ -128,7 +126,7 @@ class PadDispatch:
         self.flight_marks.pop(node, None)
         was_busy = bool(busy_windows(self.app.graph, node))
         if was_busy:
-            self.app._set_graph(without_busy(self.app.graph, node))
+            self.app.set_graph(without_busy(self.app.graph, node))
         if runner is not None:
             if busy_windows(runner.graph, node):
                 runner.update_graph(without_busy(runner.graph, node), why=f"pad {node} freed")
@@ -142,7 +140,7 @@ class PadDispatch:
             return
         if self.app.plan is not None:
             self.app.log_event(f"pad {node} free: planning the delivery shown again", level="good")
-            self.app._replan_shown()
+            self.app.replan_shown()
         else:
             self.app.log_event(f"pad {node} free: the next plan may land there", level="good")
 
@@ -154,7 +152,7 @@ class PadDispatch:
         for node, t1 in sorted(marks.items()):
             left = t1 - end_t
             if left > 0 and node in self.app.graph:
-                self.app._set_graph(with_busy(self.app.graph, node, (t0, t0 + left)))
+                self.app.set_graph(with_busy(self.app.graph, node, (t0, t0 + left)))
                 self.app.log_event(f"pad {node} stays busy for {left:.0f} s for the next plan",
                                time_s=end_t)
         self.sync()

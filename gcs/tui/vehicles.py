@@ -12,7 +12,7 @@ from textual.containers import Horizontal, Vertical
 from textual.message import Message
 from textual.widgets import Button, DataTable, Input
 
-from gcs.tui.fleet import LinkState, VehicleSlot
+from gcs.tui.slots import LinkState, VehicleSlot
 
 STATE_STYLE = {LinkState.CONNECTING: "yellow", LinkState.CONNECTED: "green",
                LinkState.LOST: "bold red", LinkState.FAILED: "red", LinkState.CLOSED: "dim"}
