@@ -36,8 +36,8 @@ __all__ = ["EXIT_ABORTED", "EXIT_BAD_INPUT", "EXIT_BUG", "EXIT_INFEASIBLE", "EXI
 # Each module defines ``register(subparsers, common)``; handlers import heavy libraries lazily so
 # that ``skyway --help`` stays fast.
 COMMAND_MODULES = (
-    "gcs.cmd_map", "gcs.cmd_plan", "gcs.cmd_compare", "gcs.cmd_sim", "gcs.cmd_fly", "gcs.cmd_gcs",
-    "gcs.cmd_fleet",
+    "gcs.cmd_map", "gcs.cmd_plan", "gcs.cmd_compare", "gcs.cmd_sim", "gcs.cmd_fly", "gcs.cmd_logs",
+    "gcs.cmd_export", "gcs.cmd_gcs", "gcs.cmd_fleet",
 )
 
 USER_ERRORS: tuple[type[BaseException], ...] = (

@@ -1,4 +1,4 @@
-"""``skyway fly``, ``skyway logs list|show`` and ``skyway export``: deliveries end to end.
+"""``skyway fly``: a delivery end to end (``logs`` and ``export`` are gcs.cmd_logs, gcs.cmd_export).
 
 ``fly`` plans a delivery, connects to the vehicle, flies it with the mission runner
 (gcs/runner.py) under a live progress display on stderr, and writes a flight log
@@ -15,17 +15,23 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gcs.cliutil import EXIT_ABORTED, EXIT_INFEASIBLE, EXIT_OK, positive_number, speedup_value
+from gcs.cliutil import EXIT_ABORTED, EXIT_OK, positive_number, speedup_value
+from gcs.delivery_cli import (
+    add_delivery_options,
+    delivery_network,
+    plan_delivery,
+    report_infeasible,
+)
 from gcs.vehicle_setup import (
     AT_SOURCE_M,
     choose_roof_landing,
     ground_start_request,
     source_offset,
 )
-from planners.registry import default_planner
+from planners.registry import default_planner  # noqa: F401  (bench scripts import it from here)
 
 if TYPE_CHECKING:
-    from gcs.flightlog import FlightLog, FlightSummary
+    from gcs.flightlog import FlightLog
     from gcs.runner import Event, MissionResult, MissionRunner
     from links.vehicle import StatusText
     from planners.energy import DroneProfile
@@ -35,9 +41,9 @@ STATUSTEXT_SHOWN = 4  # print autopilot messages up to MAV_SEVERITY_WARNING (all
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
-    """Add ``fly``, ``logs`` (list, show) and ``export``."""
+    """Add ``fly``."""
     p = sub.add_parser("fly", parents=[common], help="plan a delivery and fly it, with a log")
-    _request_args(p)
+    add_delivery_options(p)
     p.add_argument("--vehicle", default="sim", metavar="URL",
                    help="sim (default; sim:resets and sim:drains have the battery of "
                         "ArduPilot SITL and of a real Tello), mavlink:<connection string> or "
@@ -64,93 +70,6 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
                    help="sim vehicle only: drain K times the energy model (a headwind)")
     p.set_defaults(func=_cmd_fly)
 
-    logs = sub.add_parser("logs", help="list flight logs, or show one")
-    group = logs.add_subparsers(dest="logs_command", metavar="ACTION", parser_class=type(logs))
-    group.required = True
-    ls = group.add_parser("list", parents=[common], help="every flight log, oldest first")
-    ls.set_defaults(func=_cmd_logs_list)
-    show = group.add_parser("show", parents=[common],
-                            help="planned vs flown time, SoC per stop, events")
-    show.add_argument("flight_id", metavar="ID", help="a flight id (or a unique prefix)")
-    show.add_argument("--events", action="store_true", help="list every event too")
-    show.set_defaults(func=_cmd_logs_show)
-
-    ex = sub.add_parser("export", parents=[common],
-                        help="write a planned delivery as a QGC .plan or WPL mission")
-    _request_args(ex)
-    ex.add_argument("--format", dest="fmt", choices=("qgc-plan", "wpl"), default="qgc-plan")
-    ex.add_argument("--ground-amsl", type=float, default=0.0, metavar="M",
-                    help="the ground under the map, metres AMSL: home's altitude in the "
-                         "mission (default 0; altitudes are above home either way)")
-    ex.add_argument("--out", type=Path, default=None, metavar="FILE",
-                    help="output file (default: stdout)")
-    ex.set_defaults(func=_cmd_export)
-
-
-def _request_args(p: argparse.ArgumentParser) -> None:
-    from gcs.cmd_plan import add_request_options
-
-    add_request_options(p, required=True)
-    p.add_argument("--fly-clearance", type=float, default=2.0, metavar="M",
-                   help="flight height above the roofs (default 2 m)")
-    p.add_argument("--reserve-margin", type=float, default=0.1, metavar="X",
-                   help="plan to the drone's reserve plus X of SoC, scaled by the "
-                        "payload's drain (default 0.1; 0.15 with 20 kg on cbd-demo): the model "
-                        "prices hops and stops but not the source take-off, the destination "
-                        "landing, braking, accelerating and turns (up to 0.074 SoC without a "
-                        "parcel on Sydney, 0.111 with 20 kg; bench/margin.py)")
-    from gcs.cmd_map import add_network_options
-
-    add_network_options(p)
-
-
-# ----------------------------------------------------------------------------- shared steps
-
-
-def _network(args: argparse.Namespace) -> tuple[Any, Any, DroneProfile]:
-    """``(city, graph, profile)`` for the command's ``--map`` and ``--drone``."""
-    from gcs.cmd_map import network_from_args
-
-    return network_from_args(args)
-
-
-def _plan(args: argparse.Namespace, graph: Any, profile: DroneProfile) -> tuple[str, Request, Any]:
-    """Check the request against the network and plan it."""
-    from gcs.cliutil import UsageError
-    from planners.plan import Request
-    from planners.registry import make_planner
-
-    for opt, node in (("--from", args.source), ("--to", args.destination)):
-        if node not in graph:
-            msg = f"{opt}: unknown node {node!r} on map {graph.graph.get('name', '?')!r}"
-            raise UsageError(msg)
-    from gcs.runner import planning_profile
-
-    name = args.planner or default_planner()
-    request = Request(source=args.source, destination=args.destination,
-                      payload_kg=args.payload, soc=args.soc)
-    if not 0.0 <= args.reserve_margin < 1.0 - profile.reserve:
-        top = 1.0 - profile.reserve
-        msg = f"--reserve-margin must be in [0, {top:.2f}), got {args.reserve_margin}"
-        raise UsageError(msg)
-    if args.fly_clearance < 0:
-        msg = f"--fly-clearance must be >= 0, got {args.fly_clearance}"
-        raise UsageError(msg)
-    try:
-        planner = make_planner(name, graph, planning_profile(profile, args.reserve_margin,
-                                                             payload_kg=args.payload))
-    except KeyError as exc:
-        raise UsageError(f"--planner: {exc.args[0]}") from None
-    return name, request, planner.plan(request)
-
-
-def _infeasible(args: argparse.Namespace, result: Any) -> int:
-    import json
-
-    if args.json:
-        print(json.dumps(result.to_json()))
-    print(f"skyway: infeasible: {result.reason}", file=sys.stderr)
-    return EXIT_INFEASIBLE
 
 
 def vehicle_options(
@@ -184,10 +103,10 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     from gcs.flightlog import FlightLog
     from planners.plan import Plan
 
-    _city, graph, profile = _network(args)
-    name, request, result = _plan(args, graph, profile)
+    _city, graph, profile = delivery_network(args)
+    name, request, result = plan_delivery(args, graph, profile)
     if not isinstance(result, Plan):
-        return _infeasible(args, result)
+        return report_infeasible(args, result)
     from gcs.flightlog import flights_dir, new_flight_id
     from links import open_vehicle
 
@@ -228,7 +147,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
             res = asyncio.run(coro)
     except _Infeasible as exc:
         log.write({"kind": "aborted", "reason": str(exc), "cause": "plan"})
-        return _infeasible(args, exc.result)
+        return report_infeasible(args, exc.result)
     finally:
         log.close()
     if args.json:
@@ -251,7 +170,7 @@ def _in_process(url: str) -> bool:
 
 
 def summary_json(res: MissionResult, log_path: Path) -> dict[str, Any]:
-    """The ``skyway fly --json`` summary object (design.md section 4), plus the outcome."""
+    """The ``skyway fly --json`` summary object (docs/flightlog.md), plus the outcome."""
     return {
         "delivered": res.delivered, "path": list(res.path),
         "stops": [s.to_json() for s in res.stops], "flight_log": str(log_path),
@@ -492,119 +411,3 @@ class _Display:
             self._say(f"[{ev.t:7.0f} s] DELIVERED at {ev.node}, SoC {ev.soc:.1%}")
         elif isinstance(ev, r.Aborted):
             self._say(f"[{ev.t:7.0f} s] ABORTED ({ev.cause}): {ev.reason}")
-
-
-# ------------------------------------------------------------------------------------ logs
-
-
-def _cmd_logs_list(args: argparse.Namespace) -> int:
-    import json
-
-    from gcs.flightlog import flights_dir, list_logs
-
-    logs = list_logs()
-    if args.json:
-        print(json.dumps([s.to_json() for s in logs]))
-        return EXIT_OK
-    if not logs:
-        print(f"no flight logs in {flights_dir()}")
-        return EXIT_OK
-    from rich.console import Console
-    from rich.table import Table
-
-    t = Table(title=f"flight logs in {flights_dir()}")
-    for col in ("id", "from", "to", "vehicle", "outcome", "planned s", "flown s", "stops",
-                "events"):
-        t.add_column(col)
-    for s in logs:
-        t.add_row(s.id, s.source, s.destination, s.vehicle, s.outcome, _f(s.planned_s),
-                  _f(s.flown_s), str(len(s.stops)), str(s.records))
-    Console().print(t)
-    return EXIT_OK
-
-
-def _f(v: float | None, spec: str = ".1f") -> str:
-    return "-" if v is None else format(v, spec)
-
-
-def _cmd_logs_show(args: argparse.Namespace) -> int:
-    import json
-
-    from gcs.cliutil import UsageError
-    from gcs.flightlog import FlightLogError, find_log, read_log, summarize
-
-    try:
-        path = find_log(args.flight_id)
-        summary = summarize(path)
-    except FlightLogError as exc:
-        raise UsageError(str(exc)) from None
-    if args.json:
-        out = summary.to_json()
-        if args.events:
-            out["records"] = read_log(path)
-        print(json.dumps(out))
-        return EXIT_OK
-    _print_summary(summary, read_log(path) if args.events else None)
-    return EXIT_OK
-
-
-def _print_summary(s: FlightSummary, records: list[dict[str, Any]] | None) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    con = Console()
-    con.print(f"[bold]{s.id}[/]  {s.source} -> {s.destination}  vehicle {s.vehicle}  "
-              f"planner {s.planner}")
-    con.print(f"outcome: {s.outcome}" + (f" ({s.reason})" if s.reason else ""))
-    con.print(f"planned {_f(s.planned_s)} s, flown {_f(s.flown_s)} s, final SoC "
-              f"{_f(s.soc_final, '.1%')}")
-    t = Table(title="stops")
-    for col in ("node", "arrive s", "SoC in (plan)", "SoC out (plan)", "depart s"):
-        t.add_column(col)
-    for st in s.stops:
-        t.add_row(st.node, _f(st.arrive_s), f"{_f(st.soc_arrive, '.1%')} "
-                  f"({_f(st.planned_soc_arrive, '.1%')})", f"{_f(st.soc_depart, '.1%')} "
-                  f"({_f(st.planned_soc_depart, '.1%')})", _f(st.depart_s))
-    con.print(t)
-    con.print("events: " + ", ".join(f"{k} {n}" for k, n in sorted(s.events.items())))
-    if s.tlog:
-        con.print(f"tlog: {s.tlog}")
-    if records:
-        for r in records:
-            if r.get("kind") in ("progress", "charging"):
-                continue
-            con.print(f"  {_f(r.get('t'))}  {r.get('kind')}  "
-                      + ", ".join(f"{k}={v}" for k, v in r.items()
-                                  if k not in ("kind", "t", "wall", "plan")), highlight=False)
-
-
-# ---------------------------------------------------------------------------------- export
-
-
-def _cmd_export(args: argparse.Namespace) -> int:
-    from gcs.export import export_text
-    from planners.plan import Plan
-
-    _city, graph, profile = _network(args)
-    _, _, result = _plan(args, graph, profile)
-    if not isinstance(result, Plan):
-        return _infeasible(args, result)
-    text = export_text(result, graph, profile, fmt=args.fmt, clearance_m=args.fly_clearance,
-                       ground_amsl=args.ground_amsl)
-    if args.out is None:
-        sys.stdout.write(text)
-        return EXIT_OK
-    try:
-        args.out.write_text(text, encoding="utf-8")
-    except OSError as exc:
-        from gcs.cliutil import UsageError
-
-        raise UsageError(f"--out: cannot write {args.out} ({exc.strerror})") from None
-    if args.json:
-        import json
-
-        print(json.dumps({"out": str(args.out), "format": args.fmt, "path": list(result.path),
-                          "stops": [s.node for s in result.stops]}))
-    else:
-        print(f"wrote {args.fmt} for {' -> '.join(result.path)} to {args.out}")
-    return EXIT_OK

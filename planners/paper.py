@@ -1,4 +1,4 @@
-"""Back-end ``paper``: the seed paper's greedy heuristic (Alkouz et al., as seed-paper.md tells it).
+"""Back-end ``paper``: the seed paper's greedy heuristic (Alkouz et al.), in our words below.
 
 At the current node: if the destination is reachable on the current charge along the shortest
 path with no stop, fly there. Otherwise move to the best *neighbour*, charge there, and repeat.

@@ -1,15 +1,14 @@
-"""The dependency direction of the four packages (gcs -> planners, links, maps; planners -> maps;
-links -> planners.energy only), and lint/type cleanliness, checked on the source itself."""
+"""The shape of the code, checked on the source itself: the dependency direction of the four
+packages (gcs -> planners, links, maps; planners -> maps; links -> planners.energy only), no
+import circle between modules, modules and classes of a size one person can hold, and no
+pointer to documents outside the repository. Ruff and mypy run in ``.ci/run``."""
 
 from __future__ import annotations
 
 import ast
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
-import pytest
+import networkx as nx
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("gcs", "planners", "links", "maps")
@@ -57,27 +56,80 @@ def test_links_use_only_the_energy_model() -> None:
     assert bad == {}
 
 
-def _tool(name: str) -> list[str]:
-    exe = Path(sys.executable).with_name(name)
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which(name)
-    if found is None:
-        pytest.fail(f"{name} is not installed; it is in the [test] extra")
-    return [found]
+MAX_MODULE_LINES = 600
+MAX_CLASS_LINES = 400
 
 
-def test_ruff_is_clean() -> None:
-    proc = subprocess.run(
-        [*_tool("ruff"), "check", *PACKAGES, "tests", "bench"],
-        cwd=ROOT, capture_output=True, text=True, check=False,
-    )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+def _sources() -> list[Path]:
+    return [
+        p for pkg in PACKAGES for p in sorted((ROOT / pkg).rglob("*.py"))
+        if "data" not in p.relative_to(ROOT / pkg).parts
+    ]
 
 
-def test_mypy_is_clean() -> None:
-    proc = subprocess.run(
-        [*_tool("mypy"), "--no-error-summary"], cwd=ROOT, capture_output=True, text=True,
-        check=False,
-    )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _module_graph() -> nx.DiGraph:
+    """Module -> every project module it imports, at any depth of the file (lazy and
+    type-checking imports too: a circle through either still ties the two modules together).
+    ``from pkg import name`` counts as importing ``pkg.name`` when that is a module."""
+    modules = {_module_name(p): p for p in _sources()}
+    g = nx.DiGraph()
+    g.add_nodes_from(modules)
+    for name, path in modules.items():
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            targets: list[str] = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                sub = [f"{node.module}.{a.name}" for a in node.names]
+                targets = [t for t in sub if t in modules] or [node.module]
+            for t in targets:
+                if t in modules and t != name and not name.startswith(t + "."):
+                    g.add_edge(name, t)
+    return g
+
+
+def test_no_import_circle() -> None:
+    """A package's ``__init__`` re-exports its modules, so edges into a package face are left
+    out: a circle must run between modules themselves."""
+    g = _module_graph()
+    faces = {n for n in g if (ROOT / n.replace(".", "/") / "__init__.py").exists()}
+    g.remove_nodes_from(faces)
+    assert [sorted(c) for c in nx.simple_cycles(g)] == []
+
+
+def test_modules_and_classes_stay_small() -> None:
+    big: list[str] = []
+    for path in _sources():
+        text = path.read_text(encoding="utf-8")
+        rel = path.relative_to(ROOT)
+        if (n := len(text.splitlines())) > MAX_MODULE_LINES:
+            big.append(f"{rel}: {n} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.ClassDef) and node.end_lineno is not None:
+                length = node.end_lineno - node.lineno + 1
+                if length > MAX_CLASS_LINES:
+                    big.append(f"{rel}: class {node.name} {length} lines")
+    assert big == []
+
+
+def test_no_pointer_outside_the_repository() -> None:
+    """The project describes its formats in ``docs/``; nothing it ships or tests points to a
+    document a fresh clone does not have (the SITL tests find ArduPilot's SITL beside the
+    clone, and skip without it: that is the one outside path)."""
+    needles = ("design.md", "seed-paper", "shared/docs", "shared/hooks")
+    files = [*_sources(), *sorted((ROOT / "tests").rglob("*.py")),
+             *sorted((ROOT / "bench").glob("*.py")), *sorted((ROOT / "docs").glob("*.md")),
+             ROOT / "README.md"]
+    hits = [
+        f"{f.relative_to(ROOT)}:{i}" for f in files
+        for i, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1)
+        if any(n in line for n in needles) and f.name != "test_architecture.py"
+    ]
+    assert hits == []

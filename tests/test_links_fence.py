@@ -1,6 +1,6 @@
-"""The simulators' geofence beyond 2D exclusion polygons: altitude bands (design.md's no-fly
-``floor``/``ceiling``), inclusion polygons and circles, FENCE_ENABLE, and their trip over the
-MAVLink fence protocol between the backend and the loopback simulator."""
+"""The simulators' geofence beyond 2D exclusion polygons: altitude bands (the no-fly zones'
+``floor``/``ceiling`` of docs/maps.md), inclusion polygons and circles, FENCE_ENABLE, and their
+trip over the MAVLink fence protocol between the backend and the loopback simulator."""
 
 from __future__ import annotations
 

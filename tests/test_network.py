@@ -1,4 +1,4 @@
-"""Line-of-sight network: hand-made cities with known answers (design.md section 1).
+"""Line-of-sight network: hand-made cities with known answers (docs/maps.md).
 
 Roofs sit on 10 m boxes along y = 5 (``point_on_surface`` of a box is its centre), so a segment
 from the box at x = 0..10 to the one at x = 100..110 runs along y = 5 from x = 5 to x = 105 and
