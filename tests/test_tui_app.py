@@ -19,8 +19,9 @@ from textual.widgets import DataTable, Input, ProgressBar, Static
 
 from gcs.cmd_map import network_from_args
 from gcs.tui.app import GcsSetup, SkywayApp
-from gcs.tui.fleet import LinkState, vehicle_options
+from gcs.tui.links import vehicle_options
 from gcs.tui.mapview import MapView
+from gcs.tui.slots import LinkState
 from links.mavsim import MavSim
 from planners.plan import Infeasible, Plan, Request
 from planners.registry import make_planner

@@ -26,10 +26,10 @@ from gcs.tui.commandbar import (
     VehicleCommand,
     parse_command,
 )
-from gcs.tui.fleet import LinkState
 from gcs.tui.help import HelpScreen
 from gcs.tui.mapview import BUSY_GLYPH, FG, FG_BUSY, MapView
 from gcs.tui.pads import busy_windows
+from gcs.tui.slots import LinkState
 from planners.plan import Plan, Request
 from planners.registry import backends, make_planner
 from tests.test_tui_app import logged

@@ -16,7 +16,7 @@ from textual.pilot import Pilot
 
 from gcs.cmd_map import network_from_args
 from gcs.tui.app import GcsSetup, SkywayApp
-from gcs.tui.fleet import LinkState
+from gcs.tui.slots import LinkState
 from links.kinematics import PHYSICS_DT, SimClock
 
 SIZE = (150, 45)

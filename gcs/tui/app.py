@@ -33,14 +33,15 @@ from gcs.tui.commandbar import (
     parse_command,
 )
 from gcs.tui.eventlog import EventLog
-from gcs.tui.fleet import Fleet, VehicleSlot
 from gcs.tui.form import DeliveryForm, FormError, FormValues
 from gcs.tui.help import HelpScreen
+from gcs.tui.links import VehicleLinks
 from gcs.tui.mapview import MapView
 from gcs.tui.mission import MissionControl, MissionEnded, MissionEvent
 from gcs.tui.pads import PadDispatch
 from gcs.tui.plantable import CompareTable, PlanTable, clock
 from gcs.tui.scene import Scene
+from gcs.tui.slots import VehicleSlot
 from gcs.tui.telemetry import TelemetryPanel
 from planners import Infeasible, Plan, PlanResult, Request, RequestError
 
@@ -116,7 +117,7 @@ class SkywayApp(App[None]):
         self._next_pick = "source"
         self.pads = PadDispatch(self)
         self.missions = MissionControl(self)
-        self.fleet = Fleet(self)
+        self.vehicle_links = VehicleLinks(self)
         from planners import backends
 
         self.backend_names = [b.name for b in backends()]
@@ -160,7 +161,7 @@ class SkywayApp(App[None]):
         self._sync_map_marks()
         for url in self.setup.vehicles:
             self.connect_vehicle(url)
-        self.set_interval(0.25, self.fleet.check_links)
+        self.set_interval(0.25, self.vehicle_links.check_links)
         self.set_interval(0.5, self.pads.sync)
 
     # ------------------------------------------------------------------------------- helpers
@@ -318,12 +319,12 @@ class SkywayApp(App[None]):
 
     # ------------------------------------------------------------------------------- vehicles
     def connect_vehicle(self, url: str) -> VehicleSlot:
-        """Add a vehicle slot for ``url`` and connect it (``gcs.tui.fleet``)."""
-        return self.fleet.connect(url)
+        """Add a vehicle slot for ``url`` and connect it (``gcs.tui.links``)."""
+        return self.vehicle_links.connect(url)
 
     def select_vehicle(self, key: str) -> None:
         """Fly missions with the vehicle in slot ``key``."""
-        self.fleet.select(key)
+        self.vehicle_links.select(key)
 
     @property
     def vehicle_slot(self) -> VehicleSlot | None:
@@ -383,7 +384,7 @@ class SkywayApp(App[None]):
 
     def set_speed(self, speedup: float) -> None:
         """Play the in-process simulated vehicles at ``speedup`` times real time from now on."""
-        self.fleet.set_speed(speedup)
+        self.vehicle_links.set_speed(speedup)
 
     # ------------------------------------------------------------------------------- pads
     def run_pad_command(self, command: PadCommand) -> None:
@@ -408,7 +409,7 @@ class SkywayApp(App[None]):
 
     def run_vehicle_command(self, command: VehicleCommand) -> None:
         """Send a command to the selected vehicle (in a worker); refusals are logged."""
-        self.fleet.command(command)
+        self.vehicle_links.command(command)
 
     # ------------------------------------------------------------------------------- navigation
     def action_vehicles(self) -> None:

@@ -1,6 +1,6 @@
 """What the ground station's parts see of the app: ``GcsSetup`` and the ``GroundStation`` face.
 
-The controllers (links in gcs.tui.fleet, missions in gcs.tui.mission, pad dispatch in
+The controllers (links in gcs.tui.links, missions in gcs.tui.mission, pad dispatch in
 gcs.tui.pads) are given the app as a ``GroundStation``: the state they read and set, the few
 app methods they call, and the Textual calls they make (queries, workers, messages). This module
 sits below them and below ``gcs.tui.app``, so none of them imports the app.

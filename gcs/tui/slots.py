@@ -1,6 +1,6 @@
 """A connected vehicle as the ground station holds it: one slot per URL, with its link state.
 
-Plain data shared by the links controller (gcs.tui.fleet), which fills the slots, and the
+Plain data shared by the links controller (gcs.tui.links), which fills the slots, and the
 widgets and mission control that show and use them.
 """
 

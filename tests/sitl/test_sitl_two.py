@@ -64,7 +64,7 @@ def test_two_sitl_vehicles_fly_at_once(pair: list[Sitl]) -> None:
 
 def test_ground_station_connects_both_and_switches(pair: list[Sitl]) -> None:
     from gcs.tui.app import GcsSetup, SkywayApp
-    from gcs.tui.fleet import LinkState
+    from gcs.tui.slots import LinkState
     from maps.network import build_network
     from maps.synth import synth_city
     from planners.energy import PROFILES

@@ -1,6 +1,6 @@
 """The vehicle links controller: connects each vehicle slot (gcs.tui.slots) and keeps it current.
 
-A slot is plain state (URL, vehicle, connection state, latest telemetry); ``Fleet`` connects
+A slot is plain state (URL, vehicle, connection state, latest telemetry); ``VehicleLinks`` connects
 it in a worker and fills it, with state, not errors. ``vehicle_options`` gives a simulator the
 network's origin and pads, as ``skyway fly`` does.
 """
@@ -40,7 +40,7 @@ def vehicle_options(graph: Any, profile: DroneProfile, *, start: str | None = No
     return opts
 
 
-class Fleet:
+class VehicleLinks:
     """The ground station's vehicle links: connect each slot in a worker, stream its
     telemetry, watch for stale links, send command-bar commands, set the sim's speed."""
 
