@@ -195,7 +195,7 @@ class MilpPlanner:
         def tau(v: int) -> dict[tuple[str, int], float]:
             """Lift-off time at v."""
             return add({("C", T + v): 1.0, ("C", W + v): 1.0, ("C", A + v): inv_a[v],
-                         ("C", BB + v): inv_b[v]}, z(v, stop_s))
+                        ("C", BB + v): inv_b[v]}, z(v, stop_s))
 
         for v in range(n):
             flow = {("B", X + k): 1.0 for k in outof[v]}
@@ -216,7 +216,7 @@ class MilpPlanner:
         for c in copies.values():  # copies used in order (no symmetric branching)
             for k in range(len(c) - 1):
                 rows.le(add({("B", X + j): 1.0 for j in into[c[k + 1]]},
-                             {("B", X + j): -1.0 for j in into[c[k]]}), 0.0)
+                            {("B", X + j): -1.0 for j in into[c[k]]}), 0.0)
         rows.eq({("C", S + s_i): 1.0}, request.soc)
         rows.eq({("C", T + s_i): 1.0}, 0.0)
         for k, (u, v, f, e) in enumerate(arcs):

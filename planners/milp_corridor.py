@@ -170,11 +170,11 @@ class CorridorMilpPlanner:
 
         def tau(v: int) -> Row:
             return add({("C", T + v): 1.0, ("C", W + v): 1.0, ("C", A + v): inv_a[v],
-                         ("C", BB + v): inv_b[v]}, y(v, stop_s))
+                        ("C", BB + v): inv_b[v]}, y(v, stop_s))
 
         for v in range(n):
             flow = add({("B", X + k): 1.0 for k in outof[v]},
-                        {("B", X + k): -1.0 for k in into[v]})
+                       {("B", X + k): -1.0 for k in into[v]})
             rows.eq(flow, 1.0 if v == s_i else -1.0 if v == d_i else 0.0)
             rows.le({("B", X + k): 1.0 for k in into[v]}, 1.0)
             if v in (s_i, d_i):
@@ -190,7 +190,7 @@ class CorridorMilpPlanner:
             rows.le(add(q(v), {("C", BB + v): -1.0, ("B", MODE + v): 1.0}), 1.0 + prof.cv_knee)
             if self.flow and v != s_i:
                 rows.le(add(add({("C", S + v): -1.0}, y(v, sc)),
-                             {("B", X + k): res for k in into[v]}), 0.0)
+                            {("B", X + k): res for k in into[v]}), 0.0)
             else:
                 rows.le(add({("C", S + v): -1.0}, y(v, sc)), -res)
             rows.le(q(v), 1.0)
@@ -205,11 +205,11 @@ class CorridorMilpPlanner:
             for v in range(n):
                 if v != s_i:
                     rows.eq(add({("C", S + v): 1.0},
-                                 {key: val for k in into[v] for key, val in (
-                                     (("C", SIG + k), -1.0), (("B", X + k), arcs[k][3]))}), 0.0)
+                                {key: val for k in into[v] for key, val in (
+                                    (("C", SIG + k), -1.0), (("B", X + k), arcs[k][3]))}), 0.0)
                     rows.eq(add({("C", T + v): 1.0},
-                                 {key: val for k in into[v] for key, val in (
-                                     (("C", TAU + k), -1.0), (("B", X + k), -arcs[k][2]))}), 0.0)
+                                {key: val for k in into[v] for key, val in (
+                                    (("C", TAU + k), -1.0), (("B", X + k), -arcs[k][2]))}), 0.0)
                 if v != d_i:
                     rows.eq(add(q(v), {("C", SIG + k): -1.0 for k in outof[v]}), 0.0)
                     rows.eq(add(tau(v), {("C", TAU + k): -1.0 for k in outof[v]}), 0.0)
