@@ -12,7 +12,6 @@ import asyncio
 import contextlib
 import threading
 from collections.abc import Iterable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -23,6 +22,7 @@ from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
 from textual.widgets import Footer, Header, Input, TabbedContent, TabPane
 
+from gcs.tui.base import GcsSetup
 from gcs.tui.battery import BatteryGauge
 from gcs.tui.commandbar import (
     CommandBar,
@@ -33,37 +33,21 @@ from gcs.tui.commandbar import (
     parse_command,
 )
 from gcs.tui.eventlog import EventLog
-from gcs.tui.fleet import Fleet, VehicleSlot
 from gcs.tui.form import DeliveryForm, FormError, FormValues
 from gcs.tui.help import HelpScreen
+from gcs.tui.links import VehicleLinks
 from gcs.tui.mapview import MapView
 from gcs.tui.mission import MissionControl, MissionEnded, MissionEvent
 from gcs.tui.pads import PadDispatch
 from gcs.tui.plantable import CompareTable, PlanTable, clock
 from gcs.tui.scene import Scene
+from gcs.tui.slots import VehicleSlot
 from gcs.tui.telemetry import TelemetryPanel
-from maps import CityMap
-from planners import DroneProfile, Infeasible, Plan, PlanResult, Request, RequestError
+from planners import Infeasible, Plan, PlanResult, Request, RequestError
 
 if TYPE_CHECKING:
     from gcs.tui.vehicles import VehiclesPanel
 
-
-
-@dataclass(frozen=True, slots=True)
-class GcsSetup:
-    """What the ground station opens on."""
-
-    city: CityMap
-    graph: Any  # nx.Graph of the skyway network
-    profile: DroneProfile
-    vehicles: tuple[str, ...] = ("sim",)
-    speedup: float = 1.0
-    source: str = ""
-    destination: str = ""
-    planner: str | None = None
-    connect_timeout_s: float = 90.0  # an ArduPilot cold boot waits for its GPS and EKF
-    show_timings: bool = True  # solve times in the plan summary (off for snapshot tests)
 
 
 def node_names(graph: Any) -> dict[str, str]:
@@ -133,7 +117,7 @@ class SkywayApp(App[None]):
         self._next_pick = "source"
         self.pads = PadDispatch(self)
         self.missions = MissionControl(self)
-        self.fleet = Fleet(self)
+        self.vehicle_links = VehicleLinks(self)
         from planners import backends
 
         self.backend_names = [b.name for b in backends()]
@@ -177,7 +161,7 @@ class SkywayApp(App[None]):
         self._sync_map_marks()
         for url in self.setup.vehicles:
             self.connect_vehicle(url)
-        self.set_interval(0.25, self.fleet.check_links)
+        self.set_interval(0.25, self.vehicle_links.check_links)
         self.set_interval(0.5, self.pads.sync)
 
     # ------------------------------------------------------------------------------- helpers
@@ -335,12 +319,12 @@ class SkywayApp(App[None]):
 
     # ------------------------------------------------------------------------------- vehicles
     def connect_vehicle(self, url: str) -> VehicleSlot:
-        """Add a vehicle slot for ``url`` and connect it (``gcs.tui.fleet``)."""
-        return self.fleet.connect(url)
+        """Add a vehicle slot for ``url`` and connect it (``gcs.tui.links``)."""
+        return self.vehicle_links.connect(url)
 
     def select_vehicle(self, key: str) -> None:
         """Fly missions with the vehicle in slot ``key``."""
-        self.fleet.select(key)
+        self.vehicle_links.select(key)
 
     @property
     def vehicle_slot(self) -> VehicleSlot | None:
@@ -400,28 +384,32 @@ class SkywayApp(App[None]):
 
     def set_speed(self, speedup: float) -> None:
         """Play the in-process simulated vehicles at ``speedup`` times real time from now on."""
-        self.fleet.set_speed(speedup)
+        self.vehicle_links.set_speed(speedup)
 
     # ------------------------------------------------------------------------------- pads
     def run_pad_command(self, command: PadCommand) -> None:
         """Mark a pad busy for a while, or free it again (``gcs.tui.pads``)."""
         self.pads.run(command)
 
-    def _set_graph(self, graph: Any) -> None:
+    def set_graph(self, graph: Any) -> None:
         """Plan on ``graph`` from now on: the planners made for the old network are dropped."""
         with self._planner_lock:
             self.graph = graph
             self._planners.clear()
 
-    def _replan_shown(self) -> None:
+    def replan_shown(self) -> None:
         """Plan the request of the plan shown again, on the current network."""
         if self.request is not None and self.planner_name:
             self.form.show_error(f"planning with {self.planner_name}…")
             self._plan_job(self.planner_name, self.request)
 
+    def cancel_workers(self, group: str) -> None:
+        """Cancel the app's workers of ``group`` (a mission, say)."""
+        self.workers.cancel_group(self, group)
+
     def run_vehicle_command(self, command: VehicleCommand) -> None:
         """Send a command to the selected vehicle (in a worker); refusals are logged."""
-        self.fleet.command(command)
+        self.vehicle_links.command(command)
 
     # ------------------------------------------------------------------------------- navigation
     def action_vehicles(self) -> None:
