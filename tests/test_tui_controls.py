@@ -540,7 +540,12 @@ def test_the_speed_changes_mid_flight_by_key_and_by_command(
                 assert clock.speedup == 200.0
                 new = app.event_log.lines_text[before:]  # the flight logs on meanwhile
                 assert any(line.startswith("command: speed") for line in new), new
-            await _until(pilot, lambda: app.runner is None, 60)
+            # The ground station's in-process vehicle still runs on the wall-clock loop: at
+            # 200x on a loaded machine the runner reacts whole seconds of flight late. Fly the
+            # rest at 30x, where it keeps up (the speed words are what this test is about).
+            await _command(pilot, "speed 30")
+            assert clock.speedup == 30.0
+            await _until(pilot, lambda: app.runner is None, 90)
             assert app.result is not None and app.result.delivered, app.result
 
     asyncio.run(run())
