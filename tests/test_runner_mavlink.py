@@ -73,6 +73,14 @@ def _fly_mavlink(
                 runner.subscribe(events.append)
                 runner.subscribe(log_writer(log))
                 res = await asyncio.wait_for(runner.run(), timeout=90)
+                # The snapshot lags the vehicle by up to a stream period: let a landing it
+                # reports settle (on the ground, disarmed), for a bounded time, before the
+                # test reads it.
+                for _ in range(100):
+                    t = vehicle.telemetry
+                    if t is not None and t.landed is LandedState.ON_GROUND and not t.armed:
+                        break
+                    await asyncio.sleep(0.1)
                 return res, events, vehicle.telemetry
             finally:
                 await vehicle.close()
