@@ -44,7 +44,7 @@ from planners.energy import (
     flight_time,
     time_from_empty,
 )
-from planners.milp_rows import T_MARGIN, Rows, add, quiet_highs_banner, scale
+from planners.milp_rows import T_MARGIN, Rows, add, polish, quiet_highs_banner, scale
 from planners.plan import Plan, PlanResult, Request
 from planners.registry import Planner, make_planner, register
 from planners.timeline import Schedule, overlaps, path_data, request_problem, stay, timed, timeline
@@ -265,21 +265,7 @@ class MilpPlanner:
             return f"milp solver ended with status {status!r}"
         # Polish: fix the binaries (path, CC-CV segments, window sides) and re-solve the LP
         # for the continuous part, free of big-M slack from near-integral binaries.
-        bv = np.round(np.asarray(xb.value))
-        cv = np.asarray(xc.value)
-        yc = cp.Variable(nc)
-        lp = cp.Problem(cp.Minimize(yc[T + d_i]), [
-            yc[A:] >= 0.0, eq_m[1] @ yc == eq_m[2] - eq_m[0] @ bv,
-            le_m[1] @ yc <= le_m[2] - le_m[0] @ bv,
-        ])
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                lp.solve(solver=cp.HIGHS, primal_feasibility_tolerance=1e-9)
-            if lp.status == "optimal" and yc.value is not None:
-                cv = np.asarray(yc.value)
-        except cp.error.SolverError:
-            pass  # keep the MILP's own continuous values
+        bv, cv = polish(np.asarray(xb.value), np.asarray(xc.value), T + d_i, A, eq_m, le_m)
         xv = bv[X:X + na]
         zv = np.array([sum(xv[k] for k in into[v]) if v not in (s_i, d_i) else 0.0
                        for v in range(n)])

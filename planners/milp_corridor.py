@@ -34,7 +34,7 @@ import numpy as np
 from planners.corridor import Corridor, corridor
 from planners.energy import DroneProfile, charge_time, drain_rate, flight_soc, flight_time
 from planners.exact_rules import trip_floor
-from planners.milp_rows import T_MARGIN, Row, Rows, add, quiet_highs_banner, scale
+from planners.milp_rows import T_MARGIN, Row, Rows, add, polish, quiet_highs_banner, scale
 from planners.mixed import MixedPlanner
 from planners.plan import Plan, PlanResult, Request
 from planners.stops import detour_path
@@ -275,21 +275,7 @@ class CorridorMilpPlanner:
             return f"milp solver failed ({exc})"
         if xb.value is None:
             return f"milp solver ended with status {problem.status!r}"
-        bv = np.round(np.asarray(xb.value))
-        cv = np.asarray(xc.value)
-        yc = cp.Variable(nc)
-        lp = cp.Problem(cp.Minimize(yc[T + d_i]), [
-            yc[A:] >= 0.0, eq_m[1] @ yc == eq_m[2] - eq_m[0] @ bv,
-            le_m[1] @ yc <= le_m[2] - le_m[0] @ bv,
-        ])
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                lp.solve(solver=cp.HIGHS, primal_feasibility_tolerance=1e-9)
-            if lp.status == "optimal" and yc.value is not None:
-                cv = np.asarray(yc.value)
-        except cp.error.SolverError:
-            pass  # keep the MILP's own continuous values
+        bv, cv = polish(np.asarray(xb.value), np.asarray(xc.value), T + d_i, A, eq_m, le_m)
         nxt = {arcs[k][0]: arcs[k][1] for k in range(na) if bv[X + k] > 0.5}
         seq = [s_i]
         while seq[-1] != d_i:

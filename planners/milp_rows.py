@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import sys
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -84,3 +85,33 @@ class Rows:
         mb = sp.csr_matrix((trip["B"][2], (trip["B"][0], trip["B"][1])), shape=(m, nb))
         mc = sp.csr_matrix((trip["C"][2], (trip["C"][0], trip["C"][1])), shape=(m, nc))
         return mb, mc, np.array(rhs)
+
+
+def polish(
+    binaries: np.ndarray, continuous: np.ndarray, objective: int, first_free: int,
+    eq_m: tuple[Any, Any, np.ndarray], le_m: tuple[Any, Any, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """The MILP's answer with its binaries rounded and fixed (path, CC-CV segments, window
+    sides) and the continuous part re-solved as an LP, free of the big-M slack that
+    near-integral binaries leave; the MILP's own continuous values where the LP fails.
+    ``eq_m`` and ``le_m`` are (binary block, continuous block, right-hand side)."""
+    import warnings
+
+    import cvxpy as cp
+
+    bv = np.round(binaries)
+    cv = continuous
+    yc = cp.Variable(len(continuous))
+    lp = cp.Problem(cp.Minimize(yc[objective]), [
+        yc[first_free:] >= 0.0, eq_m[1] @ yc == eq_m[2] - eq_m[0] @ bv,
+        le_m[1] @ yc <= le_m[2] - le_m[0] @ bv,
+    ])
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            lp.solve(solver=cp.HIGHS, primal_feasibility_tolerance=1e-9)
+        if lp.status == "optimal" and yc.value is not None:
+            cv = np.asarray(yc.value)
+    except cp.error.SolverError:
+        pass
+    return bv, cv

@@ -140,9 +140,7 @@ class SitlFactory:
         self.started.clear()
 
 
-@pytest.fixture
-def sitl_factory() -> Iterator[SitlFactory]:
-    """Start SITL instances for one test (stopped after it)."""
+def _factory() -> Iterator[SitlFactory]:
     root = sitl_dir()
     if root is None:
         pytest.skip("no ArduCopter SITL")
@@ -151,19 +149,18 @@ def sitl_factory() -> Iterator[SitlFactory]:
         yield factory
     finally:
         factory.stop_all()
+
+
+@pytest.fixture
+def sitl_factory() -> Iterator[SitlFactory]:
+    """Start SITL instances for one test (stopped after it)."""
+    yield from _factory()
 
 
 @pytest.fixture(scope="module")
 def sitl_module_factory() -> Iterator[SitlFactory]:
     """Start SITL instances shared by the tests of one module (stopped after it)."""
-    root = sitl_dir()
-    if root is None:
-        pytest.skip("no ArduCopter SITL")
-    factory = SitlFactory(root)
-    try:
-        yield factory
-    finally:
-        factory.stop_all()
+    yield from _factory()
 
 
 @pytest.fixture(autouse=True)
