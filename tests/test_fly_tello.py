@@ -149,7 +149,9 @@ def test_fly_delivers_over_the_test_bed_on_the_tello_emulator(
     assert out["events"] >= sum(k not in ("start", "summary", "link_lag") for k in kinds)
     # How far the emulator's time ran ahead of the state packets the link had (vehicle s).
     lag = next(r for r in records if r["kind"] == "link_lag")
-    assert lag["speedup"] == SPEEDUP and lag["samples"] > 10
+    # sampled at every runner event (how many depends on the machine's load): at least one
+    # per leg flown
+    assert lag["speedup"] == SPEEDUP and lag["samples"] >= len(legs)
     assert 0.0 <= lag["mean_s"] <= lag["p95_s"] <= lag["max_s"] < 10.0
 
     # ``skyway logs show ID`` prints it (rich: wide enough for the header on one line).
