@@ -17,6 +17,8 @@ import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gcs.cliutil import positive_number
+
 if TYPE_CHECKING:
     import networkx as nx
 
@@ -76,20 +78,8 @@ def add_network_options(p: argparse.ArgumentParser) -> None:
                    help="UTC start of the flights (ISO 8601): zones whose time windows keep "
                         "them inactive all through --zones-for are left out (default: every "
                         "zone is always active)")
-    p.add_argument("--zones-for", type=_seconds, default=3 * 3600.0,
+    p.add_argument("--zones-for", type=positive_number, default=3 * 3600.0,
                    metavar="S", help="seconds the flights span from --zones-at (default 3 h)")
-
-
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        msg = f"want a number of seconds, got {text!r}"
-        raise argparse.ArgumentTypeError(msg) from None
-    if not (math.isfinite(value) and value > 0):
-        msg = f"must be > 0 seconds, got {text!r}"
-        raise argparse.ArgumentTypeError(msg)
-    return value
 
 
 def _instant(text: str) -> Any:
