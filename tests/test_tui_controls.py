@@ -532,19 +532,17 @@ def test_the_speed_changes_mid_flight_by_key_and_by_command(
             await pilot.press("left_square_bracket")
             assert clock.speedup == 10.0
             assert clock.now() >= t0  # the clock runs on, it does not jump back
-            await _command(pilot, "speed 200")
-            assert clock.speedup == 200.0 and "speed 200x (sim)" in app.event_log.lines_text
+            await _command(pilot, "speed 40")
+            assert clock.speedup == 40.0 and "speed 40x (sim)" in app.event_log.lines_text
             for bad in ("speed max", "speed 0", "speed fast"):
                 before = len(app.event_log.lines_text)
                 await _command(pilot, bad)
-                assert clock.speedup == 200.0
+                assert clock.speedup == 40.0
                 new = app.event_log.lines_text[before:]  # the flight logs on meanwhile
                 assert any(line.startswith("command: speed") for line in new), new
             # The ground station's in-process vehicle still runs on the wall-clock loop: at
-            # 200x on a loaded machine the runner reacts whole seconds of flight late. Fly the
-            # rest at 30x, where it keeps up (the speed words are what this test is about).
-            await _command(pilot, "speed 30")
-            assert clock.speedup == 30.0
+            # 200x the runner reacted whole seconds of flight late while the commands were
+            # typed, and the sim landed on its battery failsafe; 40x keeps up.
             await _until(pilot, lambda: app.runner is None, 90)
             assert app.result is not None and app.result.delivered, app.result
 
