@@ -23,6 +23,10 @@ which would hide that a vehicle keeps hovering and draining while its planner th
 price: a worker must not wait on the loop itself (no ``run_coroutine_threadsafe`` back into
 it), or it deadlocks; the planners are plain computations.
 
+The clock can also be *held* (``hold``): it then stands still, whatever the speed, until
+``advance(seconds)`` lets it run that much further (or ``release`` lets it go): a paused
+simulator that a test or a user steps. Work that needs no timer still runs while held.
+
 ``run_virtual(coro, speedup=None)`` runs a coroutine on a fresh loop; the ``sim`` vehicle
 then runs at ``speedup`` 1 of the loop (``links.simclock.LoopClock``).
 """
@@ -81,10 +85,17 @@ class _VirtualSelector(selectors.BaseSelector):
         self._v0 = 0.0
         self._w0 = time.monotonic()
         self.behind_s = 0.0  # the largest wall lag seen behind the pace (a slow machine)
+        self.limit: float | None = None  # held: the clock does not pass this
 
     def anchor(self, speedup: float | None) -> None:
         with self._lock:
             self.speedup = speedup
+            self._v0 = self.now
+            self._w0 = time.monotonic()
+
+    def hold_at(self, limit: float | None) -> None:
+        with self._lock:
+            self.limit = limit
             self._v0 = self.now
             self._w0 = time.monotonic()
 
@@ -105,7 +116,11 @@ class _VirtualSelector(selectors.BaseSelector):
             return self._real.select(None)
         target = self.now + timeout
         with self._lock:
-            speedup, v0, w0 = self.speedup, self._v0, self._w0
+            speedup, v0, w0, limit = self.speedup, self._v0, self._w0, self.limit
+        if limit is not None and target > limit:
+            if self.now >= limit:  # held: only a call from another thread moves us on
+                return self._real.select(None)
+            target = limit
         if speedup is not None:
             wait = w0 + (target - v0) / speedup - time.monotonic()
             if wait > 0:
@@ -163,6 +178,32 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
     def behind_s(self) -> float:
         """The largest wall lag behind the pace so far (0 when the machine kept up)."""
         return self._vsel.behind_s
+
+    @property
+    def held(self) -> bool:
+        """Whether the clock is held (it stops at ``advance``'s limit)."""
+        return self._vsel.limit is not None
+
+    def hold(self) -> None:
+        """Stop the clock where it is; safe from any thread."""
+        self._set_limit(self._vsel.now)
+
+    def advance(self, seconds: float) -> None:
+        """Let a held clock run ``seconds`` further (at the playback speed), then stop again."""
+        if not (seconds >= 0 and math.isfinite(seconds)):
+            msg = f"advance: seconds must be a finite number >= 0, got {seconds}"
+            raise ValueError(msg)
+        limit = self._vsel.limit
+        self._set_limit((self._vsel.now if limit is None else limit) + seconds)
+
+    def release(self) -> None:
+        """Let a held clock run on at the playback speed."""
+        self._set_limit(None)
+
+    def _set_limit(self, limit: float | None) -> None:
+        self._vsel.hold_at(limit)
+        if not self.is_closed():
+            self.call_soon_threadsafe(lambda: None)  # wake a held or paced wait
 
     def run_in_executor(  # type: ignore[override]
         self, executor: Any, func: Callable[..., T], *args: Any,

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import io
 from typing import Any
 
@@ -178,8 +179,14 @@ def test_help_screen_and_command_palette_list_every_action(testbed: Any) -> None
 
 
 def test_command_bar_flies_the_selected_sim_with_mavproxy_words(testbed: Any) -> None:
+    city, graph, profile = testbed
+    # The testbed drone hovers 4.5 s on a charge: at 5x that is under a wall second, less
+    # than a loaded machine may take between two typed commands. These words are the point
+    # here, not the battery: a drone that hovers for minutes.
+    enduring = dataclasses.replace(profile, drain_per_s=profile.drain_per_s / 50)
+
     async def run() -> None:
-        app = _app(testbed, vehicles=("sim",), source="A", speedup=5.0)
+        app = _app((city, graph, enduring), vehicles=("sim",), source="A", speedup=5.0)
         async with app.run_test(size=SIZE) as pilot:
             slot = next(iter(app.slots.values()))
             await _until(pilot, lambda: slot.state == LinkState.CONNECTED)
@@ -506,10 +513,11 @@ def test_the_speed_changes_mid_flight_by_key_and_by_command(
     sydney: tuple[Any, Any, Any],
 ) -> None:
     """``]`` doubles the simulated vehicle's playback speed, ``[`` halves it, ``speed K`` sets
-    it, mid-flight: the sim's clock runs on from where it is at the new rate, the telemetry
-    panel shows it, and the delivery still lands. ``speed max`` and ``speed 0`` are refused."""
+    it, mid-flight: the sim's world clock runs on from where it is at the new rate, the
+    telemetry panel shows it, and the delivery still lands. ``speed max`` and ``speed 0`` are
+    refused. Even at 200x while the commands are typed the runner keeps up: it shares the
+    sim's clock, so the flight is the one planned whatever the speed."""
     from gcs.tui.telemetry import TelemetryPanel
-    from links.simclock import LoopClock
 
     async def run() -> None:
         app = _app(sydney, vehicles=("sim",), source="world-tower",
@@ -517,33 +525,35 @@ def test_the_speed_changes_mid_flight_by_key_and_by_command(
         async with app.run_test(size=SIZE) as pilot:
             slot = next(iter(app.slots.values()))
             await _until(pilot, lambda: slot.state == LinkState.CONNECTED)
-            clock = slot.vehicle.clock  # type: ignore[union-attr]
-            assert isinstance(clock, LoopClock) and clock.speedup == 10.0
+            world = app.world
+            assert slot.world is world and world.speedup == 10.0
             app.action_plan()
             await _until(pilot, lambda: app.plan is not None)
+            plan = app.plan
+            assert plan is not None
             app.action_fly()
             await _until(pilot, lambda: app.runner is not None)
             await _until(pilot, lambda: slot.telemetry is not None and slot.telemetry.armed)
             app.query_one(MapView).focus()
             await pilot.press("right_square_bracket")
-            assert clock.speedup == 20.0 and app.speedup == 20.0
+            assert world.speedup == 20.0 and app.speedup == 20.0
             assert app.query_one(TelemetryPanel).speedup == 20.0
-            t0 = clock.now()
+            t0 = world.now()
             await pilot.press("left_square_bracket")
-            assert clock.speedup == 10.0
-            assert clock.now() >= t0  # the clock runs on, it does not jump back
-            await _command(pilot, "speed 40")
-            assert clock.speedup == 40.0 and "speed 40x (sim)" in app.event_log.lines_text
+            assert world.speedup == 10.0
+            assert world.now() >= t0  # the clock runs on, it does not jump back
+            await _command(pilot, "speed 200")
+            assert world.speedup == 200.0 and "speed 200x (sim)" in app.event_log.lines_text
             for bad in ("speed max", "speed 0", "speed fast"):
                 before = len(app.event_log.lines_text)
                 await _command(pilot, bad)
-                assert clock.speedup == 40.0
+                assert world.speedup == 200.0
                 new = app.event_log.lines_text[before:]  # the flight logs on meanwhile
                 assert any(line.startswith("command: speed") for line in new), new
-            # The ground station's in-process vehicle still runs on the wall-clock loop: at
-            # 200x the runner reacted whole seconds of flight late while the commands were
-            # typed, and the sim landed on its battery failsafe; 40x keeps up.
             await _until(pilot, lambda: app.runner is None, 90)
-            assert app.result is not None and app.result.delivered, app.result
+            result = app.result
+            assert result is not None and result.delivered, result
+            assert result.replans == 0 and [s.node for s in result.stops] == [
+                s.node for s in plan.stops], result
 
     asyncio.run(run())

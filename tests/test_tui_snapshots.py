@@ -1,8 +1,9 @@
 """SVG snapshots of the ground station's main screen: planned, and mid-flight on ``sim``.
 
-Deterministic by construction: a fixed terminal size, solve times hidden, and the simulated
-vehicle's clock held by the test (``HeldClock``): the copter only moves when the test advances
-simulated time, so a mid-flight screen is the same on every run. Update with
+Deterministic by construction: a fixed terminal size, solve times hidden, and the ground
+station's simulated world held by the test (``SimWorld.hold``): the copter and the runner flying
+it only move when the test advances simulated time, so a mid-flight screen is the same on
+every run. Update with
 ``pytest tests/test_tui_snapshots.py --snapshot-update`` after checking the new pictures.
 """
 
@@ -17,24 +18,10 @@ from textual.pilot import Pilot
 from gcs.cmd_map import network_from_args
 from gcs.tui.app import GcsSetup, SkywayApp
 from gcs.tui.slots import LinkState
-from links.kinematics import PHYSICS_DT, SimClock
+from links.kinematics import PHYSICS_DT
 
 SIZE = (150, 45)
 SOURCE, DESTINATION = "gateway", "world-tower"  # across the CBD, with a charging stop
-
-
-class HeldClock(SimClock):
-    """A simulated clock that stands still until the test advances it: a paused simulator."""
-
-    def __init__(self, start_s: float) -> None:
-        super().__init__(1.0, start_s)
-        self.t = start_s
-
-    def now(self) -> float:
-        return self.t
-
-    def rebase(self, sim_s: float) -> None:
-        self.t = sim_s
 
 
 @pytest.fixture(scope="module")
@@ -79,18 +66,20 @@ def test_snapshot_mid_flight(snap_compare: Any, sydney: Any) -> None:
         slot = app.vehicle_slot
         assert slot is not None
         await _wait(pilot, lambda: slot.state == LinkState.CONNECTED)
-        vehicle: Any = slot.vehicle
-        clock = HeldClock(vehicle.copter.state.time_s)
-        vehicle.clock = clock  # the simulator now moves only when the test says so
+        world = app.world
+        world.hold()  # the simulator and the runner now move only when the test says so
+        world.set_speedup(None)  # and then as fast as the CPU goes: the same steps at any speed
         await _plan(pilot)
         await pilot.press("f")
-        await _wait(pilot, lambda: app.runner is not None and slot.telemetry is not None
-                    and slot.telemetry.armed)  # the runner armed and asked for take-off
-        await pilot.pause(0.3)
-        for _ in range(24):  # 48 simulated seconds, in steps the UI and the runner see each
-            clock.t += 2.0
-            await _wait(pilot, lambda: slot.telemetry is not None
-                        and slot.telemetry.time_s >= clock.t - 2 * PHYSICS_DT)
+        await _wait(pilot, lambda: app.runner is not None)
+        await _wait(pilot, lambda: slot.telemetry is not None)
+        assert slot.telemetry is not None
+        v0 = slot.telemetry.time_s  # vehicle time when the world was held (its last tick)
+        for step in range(1, 25):  # 48 simulated seconds, in steps the UI and the runner see
+            world.advance(2.0)
+            due = v0 + 2.0 * step - 2 * PHYSICS_DT
+            await _wait(pilot, lambda due=due: slot.telemetry is not None
+                        and slot.telemetry.time_s >= due)
             await pilot.pause(0.2)
         assert app.runner is not None, "still flying"
         t = slot.telemetry

@@ -8,10 +8,8 @@ UI never blocks. Widgets only show state; decisions stay in the planners and the
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import threading
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -22,6 +20,7 @@ from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
 from textual.widgets import Footer, Header, Input, TabbedContent, TabPane
 
+from gcs.simworld import SimWorld
 from gcs.tui.base import GcsSetup
 from gcs.tui.battery import BatteryGauge
 from gcs.tui.commandbar import (
@@ -110,6 +109,9 @@ class SkywayApp(App[None]):
         self.planner_name: str = ""
         self.result: Any = None  # the last MissionResult
         self.runner: Any = None  # the MissionRunner in flight
+        self.runner_world: SimWorld | None = None  # where it flies (None: on this loop)
+        # The in-process sims and the runners flying them: one paced virtual clock
+        self.world = SimWorld(setup.speedup)
         self.speedup = setup.speedup  # the in-process simulated vehicles' playback speed
         self.flight_log: Path | None = None  # the last mission's JSON Lines log
         self._planners: dict[tuple[str, float], Any] = {}
@@ -407,6 +409,13 @@ class SkywayApp(App[None]):
         """Cancel the app's workers of ``group`` (a mission, say)."""
         self.workers.cancel_group(self, group)
 
+    def in_flight(self, fn: Callable[..., Any], *args: Any) -> None:
+        """Call a method of the runner in flight on the loop it flies on."""
+        if self.runner_world is not None:
+            self.runner_world.call(fn, *args)
+        else:
+            fn(*args)
+
     def run_vehicle_command(self, command: VehicleCommand) -> None:
         """Send a command to the selected vehicle (in a worker); refusals are logged."""
         self.vehicle_links.command(command)
@@ -437,7 +446,4 @@ class SkywayApp(App[None]):
         yield from super().get_system_commands(screen)
 
     async def on_unmount(self) -> None:
-        for slot in self.slots.values():
-            if slot.vehicle is not None:
-                with contextlib.suppress(Exception):
-                    await asyncio.wait_for(slot.vehicle.close(), 2.0)
+        await self.vehicle_links.close_all()

@@ -8,10 +8,12 @@ sits below them and below ``gcs.tui.app``, so none of them imports the app.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, overload
 
+from gcs.simworld import SimWorld
 from gcs.tui.commandbar import VehicleCommand
 from gcs.tui.form import DeliveryForm
 from gcs.tui.scene import Scene
@@ -54,6 +56,7 @@ class GroundStation(Protocol):
     # state the controllers set
     selected: str | None  # the key of the selected vehicle slot
     runner: Any  # the MissionRunner in flight
+    runner_world: SimWorld | None  # the world it flies in (None: on the app's own loop)
     result: Any  # the last MissionResult
     speedup: float  # the in-process simulated vehicles' playback speed
     flight_log: Path | None  # the last mission's JSON Lines log
@@ -83,6 +86,8 @@ class GroundStation(Protocol):
     def form(self) -> DeliveryForm: ...
     @property
     def vehicle_slot(self) -> VehicleSlot | None: ...
+    @property
+    def world(self) -> SimWorld: ...
 
     # the app's own calls
     def log_event(self, text: str, *, time_s: float | None = None,
@@ -92,6 +97,7 @@ class GroundStation(Protocol):
     def replan_shown(self) -> None: ...
     def run_vehicle_command(self, command: VehicleCommand) -> None: ...
     def cancel_workers(self, group: str) -> None: ...
+    def in_flight(self, fn: Callable[..., Any], *args: Any) -> None: ...
 
     # Textual's calls (as textual.app.App declares them)
     @overload

@@ -26,11 +26,13 @@ class BatteryGauge(Vertical):
         yield ProgressBar(total=100, show_eta=False, id="battery-bar")
         yield Sparkline([], id="battery-spark")
 
-    def record(self, soc: float) -> None:
-        """Add a measured SoC sample (0..1)."""
-        self.history.append(soc)
+    def record(self, *socs: float) -> None:
+        """Add measured SoC samples (0..1), oldest first."""
+        if not socs:
+            return
+        self.history.extend(socs)
         del self.history[:-HISTORY]
-        self.soc = soc
+        self.soc = socs[-1]
         self.query_one("#battery-spark", Sparkline).data = list(self.history)
 
     def reset(self) -> None:

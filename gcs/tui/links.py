@@ -3,14 +3,23 @@
 A slot is plain state (URL, vehicle, connection state, latest telemetry); ``VehicleLinks`` connects
 it in a worker and fills it, with state, not errors. ``vehicle_options`` gives a simulator the
 network's origin and pads, as ``skyway fly`` does.
+
+An in-process ``sim`` vehicle lives in the app's simulated world (``gcs.simworld``): its physics
+and the runner flying it share that world's paced virtual clock, off the app's loop, so what it
+does never depends on how busy the screen is. The app talks to it through the world and reads
+its telemetry snapshots at the screen's pace. Vehicles over sockets (MAVLink, Tello) run their
+own clocks and stay on the app's loop.
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import time
+from collections import deque
+from collections.abc import Coroutine, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from textual.widgets import Input
 
@@ -21,12 +30,21 @@ from gcs.tui.mapview import Drone, MapView
 from gcs.tui.slots import LinkState, VehicleSlot
 from gcs.tui.telemetry import TelemetryPanel
 from links import BadVehicleUrl, LinkError, VehicleOptions
-from links.simclock import LoopClock
-from links.vehicle import StatusText
+from links.vehicle import StatusText, Telemetry
 from planners import DroneProfile
+
+T = TypeVar("T")
 
 LINK_STALE_S = 2.0  # no fresh telemetry (or heartbeat) for this long shows the link as lost
 MIN_SPEEDUP, MAX_SPEEDUP = 0.25, 500.0  # the speed control's range (times real time)
+SHOW_EVERY_S = 0.1  # wall seconds between reads of an in-process sim's telemetry
+SAMPLE_EVERY_S = 0.5  # vehicle seconds between the battery gauge's SoC samples
+CLOSE_S = 2.0  # wall seconds a vehicle gets to close when the app quits
+
+
+def is_sim(url: str) -> bool:
+    """Whether ``url`` names the in-process simulated vehicle."""
+    return url == "sim" or url.startswith("sim:")
 
 
 def vehicle_options(graph: Any, profile: DroneProfile, *, start: str | None = None,
@@ -80,21 +98,27 @@ class VehicleLinks:
         from links import open_vehicle
 
         source = self.app.names.get(self.app.query_one("#source", Input).value.strip())
-        sim = slot.url == "sim" or slot.url.startswith("sim:")
+        sim = is_sim(slot.url)
+        # An in-process sim runs at speedup 1 of its world's clock; the world is paced.
         opts = vehicle_options(self.app.graph, self.app.profile, start=source,
-                               speedup=self.app.speedup if sim else self.app.setup.speedup)
+                               speedup=1.0 if sim else self.app.setup.speedup)
+        app_loop = asyncio.get_running_loop()
         try:
             vehicle = open_vehicle(slot.url, opts)
             slot.vehicle = vehicle
+            if sim:
+                slot.world = self.app.world
             self.app.log_event(f"connecting {slot.url}…")
             url = slot.url
 
             def said(st: StatusText) -> None:
-                self.app.log_event(f"{url}: autopilot: {st.text}",
-                                   level="warn" if st.severity <= 4 else "info")
+                app_loop.call_soon_threadsafe(
+                    lambda: self.app.log_event(f"{url}: autopilot: {st.text}",
+                                               level="warn" if st.severity <= 4 else "info"))
 
             vehicle.subscribe_status(said)
-            await vehicle.connect(timeout_s=self.app.setup.connect_timeout_s)
+            await self.on_vehicle(slot, vehicle.connect(
+                timeout_s=self.app.setup.connect_timeout_s))
         except (BadVehicleUrl, LinkError, OSError, ImportError) as exc:
             slot.state, slot.detail = LinkState.FAILED, str(exc)
             self.app.log_event(f"{slot.url}: connection failed: {exc}", level="error")
@@ -103,6 +127,9 @@ class VehicleLinks:
         slot.state, slot.fresh_at = LinkState.CONNECTED, time.monotonic()
         self.app.log_event(f"{slot.url}: connected", level="good")
         self.show_slots()
+        if slot.hosted():
+            await self._watch(slot)
+            return
         try:
             async for t in vehicle.stream(rate_hz=10.0):
                 self._on_telemetry(slot, t)
@@ -111,22 +138,69 @@ class VehicleLinks:
             self.app.log_event(f"{slot.url}: {exc}", level="error")
             self.show_slots()
 
-    def _on_telemetry(self, slot: VehicleSlot, t: Any) -> None:
+    async def _watch(self, slot: VehicleSlot) -> None:
+        """Show an in-process sim's telemetry at the screen's pace (its latest snapshot every
+        ``SHOW_EVERY_S`` wall seconds: only a reference, safe to read), and its SoC history as
+        sampled in its world every ``SAMPLE_EVERY_S`` vehicle seconds, at any speed."""
+        assert slot.vehicle is not None and slot.world is not None
+        vehicle = slot.vehicle
+        samples: deque[Telemetry] = deque(maxlen=10_000)
+
+        async def sample() -> None:
+            while True:
+                if vehicle.telemetry is not None:
+                    samples.append(vehicle.telemetry)
+                await asyncio.sleep(SAMPLE_EVERY_S)
+
+        sampler = slot.world.submit(sample())
+        seen: Telemetry | None = None
+        try:
+            while True:
+                taken = [samples.popleft() for _ in range(len(samples))]
+                t = vehicle.telemetry
+                if t is not None and (t is not seen or taken):
+                    seen = t
+                    self._on_telemetry(slot, t, taken)
+                await asyncio.sleep(SHOW_EVERY_S)
+        finally:
+            sampler.cancel()
+
+    async def on_vehicle(self, slot: VehicleSlot, coro: Coroutine[Any, Any, T]) -> T:
+        """Await a call on ``slot``'s vehicle where the vehicle lives (its world, or here)."""
+        if slot.world is not None:
+            return await slot.world.run(coro)
+        return await coro
+
+    async def close_all(self) -> None:
+        """Close every vehicle (each gets ``CLOSE_S``), then stop the simulated world."""
+        for slot in self.app.slots.values():
+            if slot.vehicle is not None:
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(self.on_vehicle(slot, slot.vehicle.close()), CLOSE_S)
+        await asyncio.to_thread(self.app.world.close)
+
+    def _on_telemetry(self, slot: VehicleSlot, t: Telemetry,
+                      samples: Sequence[Telemetry] | None = None) -> None:
+        """Take ``t`` as the slot's telemetry; the battery gauge records ``samples`` (default:
+        ``t``) at most every ``SAMPLE_EVERY_S`` vehicle seconds while the vehicle flies by
+        hand (in a mission, mission control records the runner's SoC instead)."""
         slot.telemetry, slot.fresh_at = t, time.monotonic()
         if slot.key != self.app.selected:
             return
+        socs = []
+        for s in () if self.app.runner is not None else (t,) if samples is None else samples:
+            last = self._last_sample.get(slot.key)
+            if s.armed and (last is None or s.time_s - last >= SAMPLE_EVERY_S
+                            or s.time_s < last):
+                self._last_sample[slot.key] = s.time_s
+                socs.append(s.soc)
+        self.app.query_one(BatteryGauge).record(*socs)
         self.show_telemetry(slot)
-        flying = self.app.runner is not None or t.armed
-        last = self._last_sample.get(slot.key)
-        if flying and (last is None or t.time_s - last >= 0.5 or t.time_s < last):
-            self._last_sample[slot.key] = t.time_s
-            self.app.query_one(BatteryGauge).record(t.soc)
 
     def show_telemetry(self, slot: VehicleSlot) -> None:
         panel = self.app.query_one(TelemetryPanel)
         panel.vehicle, panel.link_state = slot.url, slot.state.value
-        sim = isinstance(getattr(slot.vehicle, "clock", None), LoopClock)
-        panel.speedup = self.app.speedup if sim else self.app.setup.speedup
+        panel.speedup = self.app.speedup if slot.hosted() else self.app.setup.speedup
         panel.telemetry = slot.telemetry
         t = slot.telemetry
         if t is not None:
@@ -137,8 +211,8 @@ class VehicleLinks:
         """Mark links lost when the vehicle says so or its telemetry went stale."""
         now = time.monotonic()
         for slot in self.app.slots.values():
-            if slot.state not in (LinkState.CONNECTED, LinkState.LOST):
-                continue
+            if slot.state not in (LinkState.CONNECTED, LinkState.LOST) or slot.hosted():
+                continue  # an in-process sim has no link to lose
             t = slot.telemetry
             stale = now - slot.fresh_at > LINK_STALE_S
             lost = stale or (t is not None and (not t.link_ok
@@ -158,16 +232,12 @@ class VehicleLinks:
 
     def set_speed(self, speedup: float) -> None:
         """Play the in-process simulated vehicles at ``speedup`` times real time from now on,
-        also mid-flight: their clock runs on from where it is at the new rate. Vehicles over
-        sockets (MAVLink, Tello) keep the speed their simulator was started with."""
+        also mid-flight: their world's clock runs on from where it is at the new rate. Vehicles
+        over sockets (MAVLink, Tello) keep the speed their simulator was started with."""
         speedup = min(max(speedup, MIN_SPEEDUP), MAX_SPEEDUP)
         self.app.speedup = speedup
-        changed = []
-        for slot in self.app.slots.values():
-            clock = getattr(slot.vehicle, "clock", None)
-            if isinstance(clock, LoopClock):
-                clock.set_speedup(speedup)
-                changed.append(slot.url)
+        self.app.world.set_speedup(speedup)
+        changed = [slot.url for slot in self.app.slots.values() if slot.hosted()]
         self.app.query_one(TelemetryPanel).speedup = speedup
         where = ", ".join(changed) if changed else "no simulated vehicle yet"
         self.app.log_event(f"speed {speedup:g}x ({where})")
@@ -184,7 +254,7 @@ class VehicleLinks:
             return
         if self.app.runner is not None:
             self.app.cancel_workers("mission")
-            self.app.runner = None
+            self.app.runner, self.app.runner_world = None, None
         self.app.run_worker(self._command(slot, command), group="commands",
                            exit_on_error=False)
 
@@ -192,7 +262,7 @@ class VehicleLinks:
         assert slot.vehicle is not None
         self.app.log_event(f"> {command.text} ({slot.url})")
         try:
-            await getattr(slot.vehicle, command.method)(*command.args)
+            await self.on_vehicle(slot, getattr(slot.vehicle, command.method)(*command.args))
         except LinkError as exc:
             self.app.log_event(f"{command.text}: {exc}", level="error")
             return

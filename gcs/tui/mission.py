@@ -1,11 +1,14 @@
 """Mission control for the ground station: fly the plan shown, show what the runner reports.
 
 ``MissionControl.fly`` checks that a plan and a connected vehicle at its source are there and
-flies it with the ``MissionRunner`` in a worker, with a flight log. Every runner event reaches
-the app as a Textual message (``MissionEvent``), in order, through the app's message queue; the
-end of the mission follows them as ``MissionEnded``, so the app shows the result only after
-every event. ``show`` matches the events by class: leg and ETA, planned SoC, stops, charging,
-replans (the map and the plan table follow the plan in force), link loss, delivery, abort.
+flies it with the ``MissionRunner`` in a worker, with a flight log. The runner flies where its
+vehicle lives: an in-process sim's runner in the app's simulated world (``gcs.simworld``), on
+the vehicle's own clock, so the flight does not depend on the screen's load. Every runner event
+reaches the app as a Textual message (``MissionEvent``), in order, through the app's message
+queue; the end of the mission follows them as ``MissionEnded``, so the app shows the result
+only after every event. ``show`` matches the events by class: leg and ETA, planned SoC, stops,
+charging, replans (the map and the plan table follow the plan in force), link loss, delivery,
+abort.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from links import LinkError
 from planners import Plan, Request
 
 AT_SOURCE_M = 5.0  # the vehicle must stand this close to the source to fly a plan
+SAMPLE_EVERY_S = 0.5  # mission seconds between the battery gauge's SoC samples
 
 
 class MissionEvent(Message):
@@ -66,6 +70,7 @@ class MissionControl:
     def __init__(self, app: GroundStation) -> None:
         self.app = app
         self._charging_at: str | None = None
+        self._sampled: float | None = None  # mission time of the gauge's last sample
 
     # ----------------------------------------------------------------------------- flying
     def fly(self) -> None:
@@ -93,6 +98,7 @@ class MissionControl:
                 return
         app.form.show_error("")
         app.query_one(BatteryGauge).reset()
+        self._sampled = None
         app.run_worker(self._job(slot, app.plan, app.request, app.planner_name),
                        group="mission", exclusive=True, exit_on_error=False)
 
@@ -120,12 +126,21 @@ class MissionControl:
                           "planner": planner, "plan": plan.to_json(), "via": "gcs"})
         runner.subscribe(log_writer(flight_log))
         app.flight_log = flight_log.path
-        app.runner = runner
         app.log_event(f"fly {plan.source} → {plan.destination} on {slot.url}",
                       time_s=plan.depart_s, level="good")
+
+        async def flight() -> MissionResult:
+            try:
+                return await runner.run()
+            finally:
+                flight_log.close()  # written where the runner's events are, never lost
+
+        app.runner_world = slot.world
+        app.runner = runner
         result: MissionResult | None = None
         try:
-            result = await runner.run()
+            result = await (slot.world.run(flight()) if slot.world is not None
+                            else flight())
         except asyncio.CancelledError:
             app.log_event("mission stopped", level="warn")
             raise
@@ -136,13 +151,12 @@ class MissionControl:
             app.form.show_error(f"fly: {type(exc).__name__}: {exc}")
             app.log_event(f"mission failed: {type(exc).__name__}: {exc}", level="error")
         finally:
-            flight_log.close()
             app.post_message(MissionEnded(result, runner.now(), flight_log.path.name))
 
     def ended(self, message: MissionEnded) -> None:
         """After the mission's last event: clear it, carry its pad marks, show the result."""
         app = self.app
-        app.runner = None
+        app.runner, app.runner_world = None, None
         with contextlib.suppress(NoMatches):  # the app may be closing down
             app.pads.carry_marks(message.end_t)
         result = message.result
@@ -163,14 +177,14 @@ class MissionControl:
         if app.runner is None:
             app.form.show_error("abort: no mission is flying")
             return
-        app.runner.abort()
+        app.in_flight(app.runner.abort)
         app.log_event("abort requested: landing at the nearest reachable pad", level="warn")
 
     def land_now(self) -> None:
         """Stop the mission and land where the vehicle is."""
         app = self.app
         app.cancel_workers("mission")
-        app.runner = None
+        app.runner, app.runner_world = None, None
         app.run_vehicle_command(VehicleCommand("land", (), "land"))
 
     # ----------------------------------------------------------------------------- showing
@@ -182,6 +196,8 @@ class MissionControl:
         except NoMatches:  # the app is closing down
             return
         t = event.t
+        if isinstance(event, Progress | Charging | LegStarted | StopReached | Delivered):
+            self._sample(battery, t, event.soc)
         match event:
             case Progress():
                 telemetry.eta_s = event.eta_s
@@ -221,6 +237,14 @@ class MissionControl:
                 app.log_event(f"{event.kind.replace('_', ' ')} {detail}".strip(), time_s=t,
                               level="warn")
         self._charging_at = None
+
+    def _sample(self, battery: BatteryGauge, t: float, soc: float) -> None:
+        """The gauge's SoC history in flight, from the runner's events: on mission time, so
+        the same flight draws the same history at any playback speed."""
+        last = self._sampled
+        if last is None or t - last >= SAMPLE_EVERY_S or t < last:
+            self._sampled = t
+            battery.record(soc)
 
     def _replanned(self, event: Replanned) -> None:
         app = self.app

@@ -65,14 +65,16 @@ def _t(seconds: float | None) -> str:
     return "" if seconds is None else clock(seconds)
 
 
+HEADERS = ("", "node", "hops", "leg m", "arrive", "SoC", "wait", "charge", "leave", "SoC")
+
+
 class PlanTable(Vertical):
     """The legs and stops of the current plan, and a one-line summary."""
 
     def compose(self) -> ComposeResult:
         yield Static("No plan yet: enter a delivery and press p.", id="plan-summary")
         table: DataTable[str] = DataTable(id="plan-rows", zebra_stripes=True, cursor_type="row")
-        table.add_columns("", "node", "hops", "leg m", "arrive", "SoC", "wait", "charge",
-                          "leave", "SoC")
+        table.add_columns(*HEADERS)
         yield table
 
     def show(self, plan: Plan | None, soc0: float = 1.0,
@@ -80,20 +82,26 @@ class PlanTable(Vertical):
              show_timings: bool = True) -> None:
         """Show ``plan`` (None clears the table)."""
         table = self.query_one("#plan-rows", DataTable)
-        table.clear()
         summary = self.query_one("#plan-summary", Static)
         if plan is None:
+            table.clear()
             summary.update("No plan.")
             return
-        for i, row in enumerate(plan_rows(plan, soc0, leg_length or (lambda a, b: 0.0))):
-            table.add_row(
-                "▲" if row.kind == "depart" else "●" if row.kind == "stop" else "◎",
-                row.node, str(row.hops) if row.hops else "",
-                f"{row.leg_m:.0f}" if row.hops else "", _t(row.arrive_s), _pct(row.soc_in),
-                clock(row.wait_s) if row.wait_s else "",
-                clock(row.charge_s) if row.charge_s else "",
-                _t(row.depart_s), _pct(row.soc_out), key=f"{i}",
-            )
+        cells = [(
+            "▲" if row.kind == "depart" else "●" if row.kind == "stop" else "◎",
+            row.node, str(row.hops) if row.hops else "",
+            f"{row.leg_m:.0f}" if row.hops else "", _t(row.arrive_s), _pct(row.soc_in),
+            clock(row.wait_s) if row.wait_s else "",
+            clock(row.charge_s) if row.charge_s else "",
+            _t(row.depart_s), _pct(row.soc_out),
+        ) for row in plan_rows(plan, soc0, leg_length or (lambda a, b: 0.0))]
+        # Widths from the content, set here: DataTable's own auto widths wait for an idle
+        # moment, which a busy screen (a flight's telemetry) may not give before it draws.
+        table.clear(columns=True)
+        for k, head in enumerate(HEADERS):
+            table.add_column(head, width=max(len(head), *(len(c[k]) for c in cells)))
+        for i, row_cells in enumerate(cells):
+            table.add_row(*row_cells, key=f"{i}")
         summary.update(Text.assemble(
             (f"{plan.planner}  ", "bold"), f"{plan.source} → {plan.destination}   arrive ",
             (f"{clock(plan.arrive_s)} ", "bold"),

@@ -9,6 +9,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
+from gcs.simworld import SimWorld
 from links import Telemetry, Vehicle
 
 
@@ -34,6 +35,11 @@ class VehicleSlot:
     telemetry: Telemetry | None = None
     fresh_at: float = 0.0  # monotonic wall time of the latest new telemetry
     history: list[float] = field(default_factory=list)
+    world: SimWorld | None = None  # the clock an in-process sim runs on; None: the app's loop
+
+    def hosted(self) -> bool:
+        """Whether the vehicle lives on a simulated world's loop (not the app's)."""
+        return self.world is not None
 
 
 __all__ = ["LinkState", "VehicleSlot"]
