@@ -245,12 +245,12 @@ async def _fly_async(
         )
         runner.subscribe(log_writer(log))
         lag = None
-        if args.vehicle.startswith("tello:"):  # a state stream: how far behind the vehicle
+        if not _in_process(args.vehicle):  # over a socket: how far behind the vehicle
             from gcs.simtime import LinkLag
 
             lag = LinkLag(args.speedup)
             runner.subscribe(lambda _ev: lag.sample(
-                vehicle.telemetry.heartbeat_age_s if vehicle.telemetry else math.inf))
+                vehicle.telemetry.lag_s if vehicle.telemetry else math.inf))
         runner.subscribe(display.on_event)
         loop = asyncio.get_running_loop()
         with contextlib.suppress(NotImplementedError, RuntimeError):

@@ -256,19 +256,20 @@ def run_virtual(coro: Coroutine[Any, Any, T], speedup: float | None = None) -> T
 class LinkLag:
     """How far vehicle time runs ahead of what a link has seen, in vehicle seconds.
 
-    A simulator over sockets (the Tello emulator) runs its own clock, ``speedup`` times the wall
-    clock; the link learns of it from state packets. A packet ``age`` wall seconds old shows
-    the vehicle as it was ``age * speedup`` vehicle seconds ago: that is the lag sampled here
-    (from ``Telemetry.heartbeat_age_s``, the state packet's age) at every runner event."""
+    A simulator over sockets (our MAVLink simulator, SITL, the Tello emulator) runs its own
+    clock, faster than the wall clock when sped up; the link learns of it from state packets.
+    A snapshot whose state is ``age`` wall seconds old shows the vehicle as it was ``age``
+    times the vehicle's clock rate ago: the link reports that as ``Telemetry.lag_s``, sampled
+    here at every runner event."""
 
     def __init__(self, speedup: float) -> None:
         self.speedup = speedup
         self.samples: list[float] = []
 
-    def sample(self, heartbeat_age_s: float) -> None:
-        """Record one lag sample from a state packet's wall age."""
-        if math.isfinite(heartbeat_age_s):
-            self.samples.append(heartbeat_age_s * self.speedup)
+    def sample(self, lag_s: float) -> None:
+        """Record one lag sample (vehicle seconds)."""
+        if math.isfinite(lag_s):
+            self.samples.append(lag_s)
 
     def to_json(self) -> dict[str, Any]:
         """The flight-log record ``link_lag``: mean, 95th percentile and largest lag."""

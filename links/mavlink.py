@@ -116,6 +116,7 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
         self._last_hb = 0.0
         self._was_ok = False
         self._snap: Telemetry | None = None
+        self._snap_at = 0.0  # monotonic seconds when the snapshot was made
         self._listeners: list[tuple[Callable[[StatusText], None], asyncio.AbstractEventLoop]] = []
         self._sim_params: dict[str, float] = {}
         self._speed_mps: float | None = None
@@ -200,6 +201,7 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
             armed=st.armed, mode=st.mode, landed=st.landed, gps_ok=st.gps_ok,
             ekf_ok=st.ekf_ok, heartbeat_age_s=0.0, link_ok=True,
         )
+        self._snap_at = time.monotonic()
 
     def subscribe_status(self, callback: Callable[[StatusText], None]) -> None:
         """Call ``callback`` on the running loop with every STATUSTEXT from now on."""
@@ -228,11 +230,12 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
         if snap is None:
             return None
         age = self.heartbeat_age_s
+        lag = (time.monotonic() - self._snap_at) * self.state.clock_rate()
         if age <= self.opts.heartbeat_timeout_s:
-            return dataclasses.replace(snap, heartbeat_age_s=age, link_ok=True)
+            return dataclasses.replace(snap, heartbeat_age_s=age, link_ok=True, lag_s=lag)
         # silent vehicle: its readiness is unknown until it speaks again (it may have rebooted)
         return dataclasses.replace(
-            snap, heartbeat_age_s=age, link_ok=False, gps_ok=False, ekf_ok=False
+            snap, heartbeat_age_s=age, link_ok=False, gps_ok=False, ekf_ok=False, lag_s=lag
         )
 
     def _check_link(self, command: str) -> None:

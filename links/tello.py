@@ -318,7 +318,7 @@ class TelloVehicle(Vehicle):
             armed=self.phase.flying, mode=self.phase.mode if self._connected else "disconnected",
             landed=self._landed_state(s),
             gps_ok=True, ekf_ok=True, heartbeat_age_s=age,
-            link_ok=age < self.opts.heartbeat_timeout_s,
+            link_ok=age < self.opts.heartbeat_timeout_s, lag_s=age * self.speedup,
         )
         self._tel_key = key
         return self._tel

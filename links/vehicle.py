@@ -109,6 +109,9 @@ class Telemetry:
     ekf_ok: bool
     heartbeat_age_s: float
     link_ok: bool = True
+    # Vehicle seconds the vehicle has flown on since the state in this snapshot (its age on
+    # the link times the vehicle's clock rate): 0 in process, > 0 over sockets.
+    lag_s: float = 0.0
 
 
 class Vehicle(abc.ABC):

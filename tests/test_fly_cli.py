@@ -304,6 +304,12 @@ def test_fly_over_mavlink_against_a_skyway_sim_mavlink_process(tmp_path: Path) -
     assert summary["min_soc"] >= _profile.reserve
     log = Path(summary["flight_log"])
     assert log.parent == tmp_path / "flights"
-    kinds = [r["kind"] for r in read_log(log)]
+    records = read_log(log)
+    kinds = [r["kind"] for r in records]
     assert kinds[0] == "start" and kinds[-1] == "summary" and "delivered" in kinds
     assert log.with_suffix(".tlog").stat().st_size > 0
+    # How far the simulator's time ran ahead of the state the link had seen (vehicle s):
+    # never nothing over a socket, and well under a leg's flight
+    lag = next(r for r in records if r["kind"] == "link_lag")
+    assert lag["speedup"] == 20.0 and lag["samples"] >= 1
+    assert lag["max_s"] > 0.0 and lag["mean_s"] <= lag["p95_s"] <= lag["max_s"] < 10.0

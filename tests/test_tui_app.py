@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import io
+import re
 import time
 from collections.abc import Callable
 from typing import Any
@@ -214,7 +215,10 @@ def test_fly_on_sim_until_delivered_then_switch_to_mavlink_over_udp(sydney: Any)
                 t = mav.telemetry
                 hx, hy = graph.nodes[hop[1]]["x"], graph.nodes[hop[1]]["y"]
                 assert t is not None and abs(t.x - hx) < 2.0 and abs(t.y - hy) < 2.0
-                assert sim.url in rendered(app.query_one("#telemetry"))
+                panel = rendered(app.query_one("#telemetry"))
+                assert sim.url in panel
+                # over a socket the panel says how far the vehicle runs ahead of its state
+                assert re.search(r"lag \d+\.\d\d s", panel), panel
                 # both vehicles are still listed, each with its own state
                 assert {s.url for s in app.slots.values()} == {"sim", sim.url}
             finally:

@@ -11,12 +11,12 @@ from gcs.tui.plantable import clock
 from links import Telemetry
 
 
-def link_text(t: Telemetry | None, state: str, speedup: float = 1.0) -> Text:
-    """Link health: the vehicle slot's state, the heartbeat age, and (a simulator played
-    faster than real time) how far vehicle time runs ahead of it: the lag in vehicle seconds."""
+def link_text(t: Telemetry | None, state: str) -> Text:
+    """Link health: the vehicle slot's state, the heartbeat age, and (a vehicle over a socket)
+    how far vehicle time runs ahead of the state shown: the lag in vehicle seconds."""
     if t is None:
         return Text(state or "no vehicle", style="dim")
-    lag = f"  lag {t.heartbeat_age_s * speedup:.1f} s" if speedup != 1.0 else ""
+    lag = f"  lag {t.lag_s:.2f} s" if t.lag_s > 0 else ""
     if not t.link_ok or state == "link lost":
         return Text(f"LOST  hb {t.heartbeat_age_s:.1f} s{lag}", style="bold red")
     return Text(f"ok  hb {t.heartbeat_age_s:.1f} s{lag}", style="green")
@@ -38,7 +38,7 @@ class TelemetryPanel(Static):
         grid.add_column(style="dim", no_wrap=True)
         grid.add_column(no_wrap=True)
         grid.add_row("vehicle", self.vehicle or "-")
-        grid.add_row("link", link_text(t, self.link_state, self.speedup))
+        grid.add_row("link", link_text(t, self.link_state))
         grid.add_row("speed", f"{self.speedup:g}x  ([ ] to change)")
         if t is None:
             grid.add_row("state", self.link_state or "-")
