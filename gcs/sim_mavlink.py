@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
 
     from gcs.cliutil import UsageError
     from links import Origin, PadSpec
-    from links.kinematics import LocalFrame
+    from links.frames import LocalFrame
     from links.mavproto import parse_endpoint, signing_key_from
     from links.mavsim import MavSim, check_speedup
     from links.mavsim_autopilot import SITL_HOME
@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     )
     sim.params["SIM_DRAIN_FACTOR"] = args.drain_factor
     if args.fence:
-        from links.kinematics import FenceZone
+        from links.frames import FenceZone
 
         sim.set_fence_zones([
             FenceZone(tuple((float(x), float(y)) for x, y in list(part.exterior.coords)[:-1]),

@@ -2,8 +2,7 @@
 
 ``LocalFrame`` maps east-north-up metres around the map's origin to WGS84 and back (pyproj's
 azimuthal equidistant projection); ``FenceZone`` is one geofence zone in local metres, and
-``PreparedZone`` the same with its polygon prepared for fast point queries (shapely 2). Also
-re-exported by ``links.kinematics``, where they used to live.
+``PreparedZone`` the same with its polygon prepared for fast point queries (shapely 2).
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from links.kinematics import LocalFrame
+from links.frames import LocalFrame
 from links.mavlink_commands import (
     ACK_TIMEOUT_S,
     RETRIES,

@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from links.kinematics import FenceZone
+from links.frames import FenceZone
 from links.mavlink_commands import RETRIES
 from links.mavlink_link import MavTransport
 from links.mavproto import FENCE, MISSION, MissionItem, Msg, fence_items, fence_zones_from_items

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from links.kinematics import LocalFrame
+from links.frames import LocalFrame
 from links.mavproto import COPTER_MODES, LANDED, Msg
 from links.vehicle import LandedState, StatusText
 

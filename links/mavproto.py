@@ -14,7 +14,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from links.kinematics import FenceZone
+from links.frames import FenceZone
 from links.vehicle import BadVehicleUrl, LandedState
 
 Msg = Any  # a pymavlink MAVLink_message (untyped library)

@@ -1,6 +1,6 @@
 """The loopback MAVLink vehicle simulator: an ArduCopter-like autopilot on 127.0.0.1.
 
-A vehicle, not a mock: it flies ``links.kinematics.Copter`` (the same physics and energy model
+A vehicle, not a mock: it flies ``links.copter.Copter`` (the same physics and energy model
 as the ``sim`` backend) and speaks MAVLink 2 through pymavlink's codec over its own UDP or TCP
 sockets, for the subset of ArduCopter that a ground station uses, made to behave as ArduCopter
 SITL does (``links.mavsim_autopilot``): home at 584 m AMSL unless told otherwise, an EKF origin
@@ -26,13 +26,15 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from links.kinematics import PHYSICS_DT, FenceZone, LocalFrame, SimClock
+from links.frames import FenceZone, LocalFrame
+from links.kinematics import PHYSICS_DT
 from links.mavsim_autopilot import SITL_HOME, Autopilot, SimCopter
 from links.mavsim_commands import read_command, run_command, set_mode_number
 from links.mavsim_guided import target_global, target_local
 from links.mavsim_link import Peer, Transport
 from links.mavsim_mission import MissionServer, WireItem
 from links.mavsim_telemetry import BOOT_RATES_HZ, DATA_STREAMS, DEFAULT_RATES_HZ, encode
+from links.simclock import SimClock
 from links.vehicle import Origin, PadSpec
 from planners.energy import DEFAULT_PROFILE, PROFILES, DroneProfile
 

@@ -14,7 +14,8 @@ from enum import IntEnum
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from links.kinematics import Copter, LocalFrame
+from links.copter import Copter
+from links.frames import LocalFrame
 from links.vehicle import LandedState, Origin
 
 SITL_HOME = Origin(-35.363261, 149.165230, 584.0)  # ArduPilot's CMAC test field, SITL's default

@@ -14,7 +14,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from links.kinematics import FenceZone
+from links.frames import FenceZone
 from links.mavproto import FENCE, fence_items, fence_zones_from_items
 from links.mavsim_link import Peer
 from links.mavsim_types import SimHost

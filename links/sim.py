@@ -1,6 +1,6 @@
 """The ``sim`` backend: an in-process simulated copter, no sockets, for fast tests and demos.
 
-It steps the same ``links.kinematics.Copter`` as the MAVLink simulator in an asyncio task, on a
+It steps the same ``links.copter.Copter`` as the MAVLink simulator in an asyncio task, on a
 ``links.simclock.LoopClock``: ``opts.speedup`` times the event loop's clock. On an ordinary loop
 that is a sped-up real-time flight; on ``gcs.simtime.VirtualTimeLoop`` (speedup 1) the loop's
 time is vehicle time, shared with the mission runner, so the flight is deterministic. Landing
@@ -17,7 +17,9 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from links.kinematics import PHYSICS_DT, Copter, LocalFrame, battery_voltage
+from links.copter import Copter
+from links.frames import LocalFrame
+from links.kinematics import PHYSICS_DT, battery_voltage
 from links.simclock import LoopClock
 from links.vehicle import (
     CommandDenied,

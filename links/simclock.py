@@ -1,16 +1,18 @@
-"""The ``sim`` vehicle's clock: vehicle seconds on the running event loop's clock.
+"""The simulators' clocks: vehicle seconds on the event loop's clock, or on the wall clock.
 
 ``LoopClock`` reads ``asyncio.get_running_loop().time()`` and runs ``speedup`` times its rate.
 On an ordinary loop that is the wall clock (a sped-up real-time simulation, as the ground
 station plays it); on ``gcs.simtime.VirtualTimeLoop`` the loop's time is vehicle time itself,
 so the vehicle runs at ``speedup`` 1 and shares one clock with the mission runner: the flight
-is then stepped identically at any playback speed.
+is then stepped identically at any playback speed. ``SimClock`` runs ``speedup`` times the
+wall clock (``time.monotonic``): the loopback MAVLink simulator's, which steps in its own thread.
 """
 
 from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 
 class LoopClock:
@@ -42,6 +44,31 @@ class LoopClock:
 
     def wall(self, sim_seconds: float) -> float:
         """Loop seconds that ``sim_seconds`` of vehicle time take."""
+        return sim_seconds / self.speedup
+
+
+class SimClock:
+    """Simulated seconds that run ``speedup`` times faster than the wall clock."""
+
+    def __init__(self, speedup: float = 1.0, start_s: float = 0.0) -> None:
+        if not speedup > 0:
+            msg = f"speedup must be > 0, got {speedup}"
+            raise ValueError(msg)
+        self.speedup = speedup
+        self._sim0 = start_s
+        self._wall0 = time.monotonic()
+
+    def now(self) -> float:
+        """The simulated time now."""
+        return self._sim0 + (time.monotonic() - self._wall0) * self.speedup
+
+    def rebase(self, sim_s: float) -> None:
+        """Say that the simulated time now is ``sim_s`` (after falling behind)."""
+        self._sim0 = sim_s
+        self._wall0 = time.monotonic()
+
+    def wall(self, sim_seconds: float) -> float:
+        """Wall seconds that ``sim_seconds`` of simulated time take."""
         return sim_seconds / self.speedup
 
 

@@ -42,7 +42,7 @@ import math
 import time
 from typing import Any
 
-from links.kinematics import LocalFrame
+from links.frames import LocalFrame
 from links.options import VehicleOptions
 from links.tello_link import TelloLink
 from links.tello_nav import TelloNav

@@ -269,7 +269,7 @@ def test_simulator_killed_mid_flight(delivery: Any, tmp_path: Path) -> None:
 def test_fly_over_mavlink_against_a_skyway_sim_mavlink_process(tmp_path: Path) -> None:
     """``skyway sim mavlink`` in one process, ``skyway fly --vehicle mavlink:...`` in another,
     over real UDP: delivered (exit 0), the summary names the path, the log and the tlog exist."""
-    from links.kinematics import LocalFrame
+    from links.frames import LocalFrame
     from links.vehicle import Origin
 
     graph, _profile = sydney_network()

@@ -12,7 +12,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from links import VehicleOptions, open_vehicle
-from links.kinematics import Copter, FenceZone
+from links.copter import Copter
+from links.frames import FenceZone
 from links.mavlink import MavlinkVehicle
 from links.mavsim import MavSim
 from planners.energy import PROFILES

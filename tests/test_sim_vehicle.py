@@ -21,7 +21,9 @@ from links import (
     PadSpec,
     VehicleOptions,
 )
-from links.kinematics import Copter, Kinematics, LocalFrame
+from links.copter import Copter
+from links.frames import LocalFrame
+from links.kinematics import Kinematics
 from links.open import open_vehicle
 from links.sim import SimVehicle
 from planners.energy import PROFILES, drain_rate

@@ -17,7 +17,8 @@ from textual.pilot import Pilot
 from gcs.cmd_map import network_from_args
 from gcs.tui.app import GcsSetup, SkywayApp
 from gcs.tui.slots import LinkState
-from links.kinematics import PHYSICS_DT, SimClock
+from links.kinematics import PHYSICS_DT
+from links.simclock import SimClock
 
 SIZE = (150, 45)
 SOURCE, DESTINATION = "gateway", "world-tower"  # across the CBD, with a charging stop

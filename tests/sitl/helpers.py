@@ -49,7 +49,7 @@ def small_battery_profile() -> DroneProfile:
 
 def node_home(graph: Any, node: str) -> tuple[float, float, float]:
     """(lat, lon, AMSL) of ``node``'s point on the ground: where SITL starts."""
-    from links.kinematics import LocalFrame
+    from links.frames import LocalFrame
     from links.vehicle import Origin
 
     lon, lat = graph.graph["origin"]
