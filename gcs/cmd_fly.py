@@ -191,8 +191,8 @@ async def _fly_async(
     from gcs.runner import MissionError, MissionRunner, RunnerOptions
     from planners.plan import Plan
 
-    if hasattr(vehicle, "set_mission_pads"):  # Tello EDU: re-centre by the map's mission pads
-        vehicle.set_mission_pads({
+    if vehicle.mission_pads is not None:  # Tello EDU: re-centre by the map's mission pads
+        vehicle.mission_pads.set_mission_pads({
             int(a["mission_pad"]): (float(a["x"]), float(a["y"]), float(a["z"]))
             for _, a in graph.nodes(data=True) if a.get("mission_pad")
         })
@@ -233,10 +233,10 @@ async def _fly_async(
             plan = again
             log.write({"kind": "replanned_for_ground_start", "soc": request.soc,
                        "plan": plan.to_json()})
-        if hasattr(vehicle, "payload_kg"):
-            vehicle.payload_kg = request.payload_kg
-        if args.headwind != 1.0 and hasattr(vehicle, "drain_factor"):
-            vehicle.drain_factor = args.headwind
+        if vehicle.sim is not None:
+            vehicle.sim.payload_kg = request.payload_kg
+        if args.headwind != 1.0 and vehicle.sim is not None:
+            vehicle.sim.drain_factor = args.headwind
         runner = MissionRunner(
             vehicle, graph, profile, plan, request, planner=planner,
             options=RunnerOptions(clearance_m=args.fly_clearance, roof_landing=roof.policy,

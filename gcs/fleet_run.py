@@ -280,7 +280,7 @@ def _deficit_s(ctx: _Ctx, drone: Drone, leg: Leg, vehicle: Vehicle) -> float:
     tel = vehicle.telemetry
     pad = ctx.graph.nodes[leg.source].get("pad")
     if (tel is None or tel.soc >= leg.soc - SOC_TOL or pad is None or not pad.charger
-            or not getattr(vehicle, "can_charge", False)):
+            or not vehicle.can_charge):
         return 0.0
     rate = pad.charge_per_s or drone.profile.charge_per_s
     return charge_time(drone.profile, tel.soc, leg.soc, rate)
@@ -294,7 +294,7 @@ async def _charge_deficit(ctx: _Ctx, did: str, leg: Leg, vehicle: Vehicle) -> fl
     pad = ctx.graph.nodes[leg.source].get("pad")
     if tel is None or tel.soc >= leg.soc - SOC_TOL or pad is None or not pad.charger:
         return 0.0
-    if not getattr(vehicle, "can_charge", False):
+    if not vehicle.can_charge:
         return 0.0
     t0 = ctx.now()
     until = min(t0 + MAX_CHARGE_WAIT_S, _inbound(ctx, did, leg.source))
@@ -394,8 +394,8 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
         leg = shifted(planned, t_off - planned.depart_s)
     others = ctx.book.lift_off(did, k, t_off, leg, f"lifts off leg {k} at {t_off:.1f} s")
     ctx.notify(others, f"{did} moved its bookings")
-    if hasattr(vehicle, "payload_kg"):
-        vehicle.payload_kg = leg.payload_kg
+    if vehicle.sim is not None:
+        vehicle.sim.payload_kg = leg.payload_kg
     request = Request(source=leg.source, destination=leg.destination, payload_kg=leg.payload_kg,
                       soc=leg.soc, depart_s=leg.depart_s)
     runner = MissionRunner(vehicle, ctx.graph, drone.profile, leg.plan, request,
@@ -503,8 +503,8 @@ def open_vehicles(graph: Any, drones: list[Drone], *, speedup: float = 1.0,
         opts = vehicle_options(graph, d.profile, d.start, soc=d.soc,
                                speedup=1.0 if sim else speedup, tlog=tlog)
         v = out[d.id] = open_vehicle(d.vehicle, opts)
-        if hasattr(v, "set_mission_pads"):  # Tello EDU: re-centre by the map's mission pads
-            v.set_mission_pads({
+        if v.mission_pads is not None:  # Tello EDU: re-centre by the map's mission pads
+            v.mission_pads.set_mission_pads({
                 int(a["mission_pad"]): (float(a["x"]), float(a["y"]), float(a["z"]))
                 for _, a in graph.nodes(data=True) if a.get("mission_pad")})
     return out
@@ -526,8 +526,8 @@ def run_fleet(graph: Any, drones: list[Drone], fp: FleetPlan, *, speedup: float 
     vehicles = open_vehicles(graph, drones, speedup=speedup or 1.0)
     for did, factor in (headwind or {}).items():
         v = vehicles.get(did)
-        if v is not None and hasattr(v, "drain_factor"):
-            v.drain_factor = factor
+        if v is not None and v.sim is not None:
+            v.sim.drain_factor = factor
     coro = fly_fleet(graph, drones, fp, vehicles, planner=planner, hold=hold, flights=flights,
                      fleet_log=fleet_log, time_scale=1.0 if sims else (speedup or 1.0),
                      coordinate=coordinate)

@@ -462,15 +462,15 @@ class MissionRunner(StopHandling):
         return tel.landed == LandedState.ON_GROUND or self._offset(node, tel) <= 2.0
 
     async def _upload_fence(self) -> None:
-        """MAVLink vehicles: the map's no-fly zones as exclusion polygons (local metres).
+        """Vehicles with a geofence (MAVLink): the map's no-fly zones as exclusion polygons.
 
         A MAVLink fence polygon has no altitude band, so only zones closed from the ground up
         to any height are uploaded; banded zones (an edge may pass over their ceiling) are
         left to the plan, which the network already keeps out of them.
         """
-        upload = getattr(self.vehicle, "upload_fence", None)
+        fence = self.vehicle.fence
         zones = self.graph.graph.get("no_fly", ())
-        if upload is None or not zones:
+        if fence is None or not zones:
             return
         polygons = []
         for zone in zones:
@@ -480,4 +480,4 @@ class MissionRunner(StopHandling):
             parts = getattr(geom, "geoms", [geom])
             for part in parts:
                 polygons.append([(float(x), float(y)) for x, y in list(part.exterior.coords)[:-1]])
-        await self._command(lambda: upload(polygons))
+        await self._command(lambda: fence.upload_fence(polygons))

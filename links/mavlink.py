@@ -31,18 +31,19 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from links.capabilities import MissionItem
 from links.frames import LocalFrame
 from links.mavlink_commands import (
     ACK_TIMEOUT_S,
     RETRIES,
     Commander,
-    SimParamsMixin,
+    SimParams,
     check_connected,
 )
 from links.mavlink_link import MavTransport, SocketLink
-from links.mavlink_missions import MissionFenceMixin, MissionTransfer
+from links.mavlink_missions import MissionTransfer
 from links.mavlink_state import GroundFrame, MavState, apply
-from links.mavproto import MODE_NUMBERS, MissionItem, Msg, signing_key_from
+from links.mavproto import MODE_NUMBERS, Msg, signing_key_from
 from links.vehicle import (
     CommandDenied,
     LandedState,
@@ -87,8 +88,12 @@ GCS_FAILSAFE_LAND = 5.0
 GCS_FAILSAFE_TIMEOUT_S = 5.0
 
 
-class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
-    """A vehicle over MAVLink 2 (pymavlink codec), ArduPilot-style GUIDED offboard control."""
+class MavlinkVehicle(Vehicle):
+    """A vehicle over MAVLink 2 (pymavlink codec), ArduPilot-style GUIDED offboard control.
+
+    Capabilities: ``missions`` and ``fence`` (one ``MissionTransfer`` over the mission
+    protocol) and ``sim`` (the loopback simulator's SIM_* knobs, ``SimParams``).
+    """
 
     def __init__(self, conn_str: str, opts: VehicleOptions) -> None:
         self.url = f"mavlink:{conn_str}"
@@ -110,14 +115,15 @@ class MavlinkVehicle(MissionFenceMixin, SimParamsMixin, Vehicle):
         self.gcs_failsafe: bool = False  # FS_GCS_ENABLE confirmed by the vehicle
         self.cmd = Commander(self.tx, self.state, self._target, self._check_link,
                              lambda: self.link_ok)
-        self.missions = MissionTransfer(self.tx, self._target, self._check_link,
-                                        self.frames.to_global, self.frames.to_local,
-                                        self.frames.home_amsl)
+        self.missions: MissionTransfer = MissionTransfer(
+            self.tx, self._target, self._check_link, self.frames.to_global,
+            self.frames.to_local, self.frames.home_amsl)
+        self.fence: MissionTransfer = self.missions
+        self.sim: SimParams = SimParams(self.tx, self.cmd)
         self._last_hb = 0.0
         self._was_ok = False
         self._snap: Telemetry | None = None
         self._listeners: list[tuple[Callable[[StatusText], None], asyncio.AbstractEventLoop]] = []
-        self._sim_params: dict[str, float] = {}
         self._speed_mps: float | None = None
 
     @property

@@ -181,23 +181,28 @@ class Commander:
                              mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
 
 
-class SimParamsMixin:
-    """The loopback simulator's run-time controls, as PARAM_SETs that do not wait."""
+class SimParams:
+    """The loopback simulator's run-time knobs (``MavlinkVehicle.sim``): SIM_DRAIN_FACTOR and
+    SIM_PAYLOAD_KG as PARAM_SETs that do not wait (``MavlinkVehicle.set_param`` waits). Set
+    before the link runs, a value is kept and not sent. A real autopilot has no such
+    parameters and ignores them; the simulator's clock is its own (``clock`` None)."""
 
-    tx: MavTransport
-    cmd: Commander
-    _sim_params: dict[str, float]
+    clock: None = None
+
+    def __init__(self, tx: MavTransport, cmd: Commander) -> None:
+        self.tx = tx
+        self.cmd = cmd
+        self.values: dict[str, float] = {}
 
     def _param_nowait(self, name: str, value: float) -> None:
-        self._sim_params[name] = float(value)
+        self.values[name] = float(value)
         if self.tx.thread is not None:
             self.cmd.send_param_set(name, value)
 
     @property
     def drain_factor(self) -> float:
-        """The loopback simulator's SIM_DRAIN_FACTOR (headwind injection); setting it sends
-        PARAM_SET without waiting (``set_param`` waits). A real autopilot ignores it."""
-        return self._sim_params.get("SIM_DRAIN_FACTOR", 1.0)
+        """SIM_DRAIN_FACTOR (headwind injection), as last set here."""
+        return self.values.get("SIM_DRAIN_FACTOR", 1.0)
 
     @drain_factor.setter
     def drain_factor(self, value: float) -> None:
@@ -205,8 +210,8 @@ class SimParamsMixin:
 
     @property
     def payload_kg(self) -> float:
-        """The loopback simulator's SIM_PAYLOAD_KG (drain grows with mass**1.5)."""
-        return self._sim_params.get("SIM_PAYLOAD_KG", 0.0)
+        """SIM_PAYLOAD_KG (drain grows with mass**1.5), as last set here."""
+        return self.values.get("SIM_PAYLOAD_KG", 0.0)
 
     @payload_kg.setter
     def payload_kg(self, value: float) -> None:

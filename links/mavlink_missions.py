@@ -14,17 +14,19 @@ from collections.abc import Callable, Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from links.capabilities import MissionItem
 from links.frames import FenceZone
 from links.mavlink_commands import RETRIES
 from links.mavlink_link import MavTransport
-from links.mavproto import FENCE, MISSION, MissionItem, Msg, fence_items, fence_zones_from_items
+from links.mavproto import FENCE, MISSION, Msg, fence_items, fence_zones_from_items
 from links.vehicle import CommandDenied, LinkError, LinkTimeout
 
 RELATIVE_FRAMES = (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
 
 class MissionTransfer:
-    """Upload and download missions and fences; positions in the map's local frame.
+    """Upload and download missions and fences; positions in the map's local frame. A
+    ``MavlinkVehicle``'s ``missions`` and ``fence`` capabilities (``links.capabilities``).
 
     ``to_global(x, y, z)`` gives (lat, lon, metres above home); ``to_local(lat, lon, rel)`` the
     inverse; ``home_amsl()`` the home item's position (lat, lon, alt AMSL).
@@ -155,7 +157,10 @@ class MissionTransfer:
         self, polygons_local: Sequence[Sequence[tuple[float, float]]], *,
         bands: Sequence[tuple[float, float]] | None = None, zones: Sequence[FenceZone] = (),
     ) -> None:
-        """Upload no-fly polygons as FENCE_POLYGON_VERTEX_EXCLUSION items, then ``zones``."""
+        """Upload no-fly polygons as FENCE_POLYGON_VERTEX_EXCLUSION items, then ``zones``
+        (inclusion polygons, circles). ``bands[i]`` = (floor, ceiling) metres closes polygon i
+        only in that band; ArduPilot's fence is 2D and ignores bands (leave banded zones out
+        for it, or they close the sky above them)."""
         if bands is not None and len(bands) != len(polygons_local):
             msg = f"{len(bands)} fence bands for {len(polygons_local)} polygons"
             raise ValueError(msg)
@@ -180,6 +185,14 @@ class MissionTransfer:
                                    (p1, 0, p3, p4), FENCE))
         await self._upload(msgs, FENCE, "upload_fence")
 
+    async def download_fence(self) -> list[list[tuple[float, float]]]:
+        """The vehicle's exclusion polygons, in the local frame."""
+        return [
+            list(z.ring)
+            for z in await self.download_fence_zones()
+            if z.centre is None and not z.inclusion
+        ]
+
     async def download_fence_zones(self) -> list[FenceZone]:
         """Every zone of the vehicle's fence, with its altitude band, in the local frame."""
         items = await self._download(FENCE, "download_fence")
@@ -194,41 +207,6 @@ class MissionTransfer:
             return zones
         return [dataclasses.replace(z, floor=z.floor - shift, ceiling=z.ceiling - shift)
                 for z in zones]
-
-
-class MissionFenceMixin:
-    """The ``Vehicle``'s mission and fence members, delegated to its ``MissionTransfer``."""
-
-    missions: MissionTransfer
-
-    async def upload_mission(self, items: Sequence[MissionItem]) -> None:
-        """Upload a mission (item 0 is home, as ArduPilot expects), with retries."""
-        await self.missions.upload_mission(items)
-
-    async def download_mission(self) -> list[MissionItem]:
-        """The vehicle's mission without the home item, in the local frame."""
-        return await self.missions.download_mission()
-
-    async def upload_fence(
-        self, polygons_local: Sequence[Sequence[tuple[float, float]]], *,
-        bands: Sequence[tuple[float, float]] | None = None, zones: Sequence[FenceZone] = (),
-    ) -> None:
-        """Upload no-fly polygons, then ``zones`` (inclusion polygons, circles). ``bands[i]`` =
-        (floor, ceiling) metres closes polygon i only in that band; ArduPilot's fence is 2D
-        and ignores bands (leave banded zones out for it, or they close the sky above them)."""
-        await self.missions.upload_fence(polygons_local, bands=bands, zones=zones)
-
-    async def download_fence(self) -> list[list[tuple[float, float]]]:
-        """The vehicle's exclusion polygons, in the local frame."""
-        return [
-            list(z.ring)
-            for z in await self.missions.download_fence_zones()
-            if z.centre is None and not z.inclusion
-        ]
-
-    async def download_fence_zones(self) -> list[FenceZone]:
-        """Every zone of the vehicle's fence, with its altitude band, in the local frame."""
-        return await self.missions.download_fence_zones()
 
 
 def _item_matcher(seq: int, mission_type: int) -> Callable[[Msg], bool]:

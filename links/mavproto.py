@@ -1,6 +1,7 @@
 """The MAVLink vocabulary that the client (``links.mavlink``) and the loopback simulator
-(``links.mavsim``) share: ArduCopter's modes, landed states, mission items, the fence encoding,
-connection strings and signing. Neither backend imports the other."""
+(``links.mavsim``) share: ArduCopter's modes, landed states, the fence encoding, connection
+strings and signing (mission items are ``links.capabilities.MissionItem``). Neither backend
+imports the other."""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ import hashlib
 import math
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -81,20 +81,6 @@ def parse_endpoint(conn: str) -> tuple[str, str, int]:
         )
         raise BadVehicleUrl(msg)
     return ("udpin" if kind == "udp" else kind), host, int(port)
-
-
-@dataclass(frozen=True, slots=True)
-class MissionItem:
-    """A mission item in the local frame: ``command`` (MAV_CMD), position, params 1-4."""
-
-    command: int
-    x: float = 0.0
-    y: float = 0.0
-    z: float = 0.0  # metres up from the origin's altitude (sent as AMSL)
-    param1: float = 0.0
-    param2: float = 0.0
-    param3: float = 0.0
-    param4: float = 0.0
 
 
 POLY_CMDS = {

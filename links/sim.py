@@ -6,7 +6,8 @@ that is a sped-up real-time flight; on ``gcs.simtime.VirtualTimeLoop`` (speedup 
 time is vehicle time, shared with the mission runner, so the flight is deterministic. Landing
 on a pad with a charger recharges it; ``drain_factor`` and ``payload_kg`` may be changed at run
 time (headwind injection, parcels); below ``failsafe_soc`` (the profile's reserve) it lands
-where it is.
+where it is. Its one optional capability is ``sim``, itself (``links.capabilities.SimControls``:
+those knobs and its ``clock``); it has no geofence, stored mission or mission pads.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ class SimVehicle(Vehicle):
         self.copter.set_mode("GUIDED")
         self.frame = LocalFrame(opts.origin)
         self.clock = LoopClock(opts.speedup)
+        self.sim: SimVehicle = self  # its own knobs and clock are the simulator controls
         self._task: asyncio.Task[None] | None = None
         self._telemetry: Telemetry | None = None
         self._changed: asyncio.Event | None = None

@@ -7,9 +7,10 @@ a turn to face the next node (``cw``/``ccw`` 1..180) and a straight ``forward`` 
 500 cm; a climb happens before the straight and a descent after it, so the drone stays at or
 above the line-of-sight segment. The ``"go"`` mode flies ``go x y z speed`` instead, relative to
 the mission pad in view (``go x y z speed mN``) when there is one. Where a target lies over a
-mission pad (``set_mission_pads``), the drone re-centres over it with ``go 0 0 z speed mN`` when
-it arrives off-centre and always before it lands. The drone is assumed to face map north at
-connect (``heading_deg`` says otherwise); its heading then follows the state stream's yaw.
+mission pad (``mission_pads``, its one optional capability), the drone re-centres over it with
+``go 0 0 z speed mN`` when it arrives off-centre and always before it lands. The drone is
+assumed to face map north at connect (``heading_deg`` says otherwise); its heading then follows
+the state stream's yaw.
 
 Every argument is checked against the SDK 2.0 limits before it is sent: moves 20..500 cm, turns
 1..360, ``go`` coordinates within +-500 and not all three within +-20, speed 10..100, plain ints;
@@ -40,6 +41,7 @@ import importlib
 import logging
 import math
 import time
+from collections.abc import Mapping
 from typing import Any
 
 from links.frames import LocalFrame
@@ -123,6 +125,7 @@ class TelloVehicle(Vehicle):
         self._t0 = time.monotonic()
         self._tel: Telemetry | None = None
         self._tel_key: tuple[int, float] | None = None
+        self.mission_pads: TelloVehicle = self  # its one optional capability
 
     @property
     def reply_base_s(self) -> float:
@@ -199,7 +202,7 @@ class TelloVehicle(Vehicle):
             self.link.tello = None
         self._connected = False
 
-    def set_mission_pads(self, pads: dict[int, tuple[float, float, float]]) -> None:
+    def set_mission_pads(self, pads: Mapping[int, tuple[float, float, float]]) -> None:
         """The mission pads on the map: id -> local (x, y, z) metres of the pad's centre."""
         self.nav.pads = {int(k): (float(v[0]), float(v[1]), float(v[2]))
                          for k, v in pads.items()}

@@ -1,7 +1,9 @@
 """The one vehicle interface every backend implements, its telemetry, and typed link errors.
 
 ``links`` knows nothing of maps, planners or the ground station: positions are local
-east-north-up metres around an ``Origin`` (lat, lon, alt) that the caller gives.
+east-north-up metres around an ``Origin`` (lat, lon, alt) that the caller gives. What only some
+vehicles can do (a geofence, a stored mission, a simulator's knobs, mission-pad navigation) is
+an optional member of ``Vehicle``, typed by ``links.capabilities``, None where it is missing.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ import asyncio
 import enum
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
+
+from links.capabilities import Geofence, MissionPads, Missions, SimControls
 
 
 class LinkError(Exception):
@@ -112,9 +116,18 @@ class Telemetry:
 
 
 class Vehicle(abc.ABC):
-    """A connection to one vehicle. Every command is a coroutine; errors are ``LinkError``s."""
+    """A connection to one vehicle. Every command is a coroutine; errors are ``LinkError``s.
+
+    The optional capabilities (docs/links.md) are None unless the backend sets them: ``fence``
+    (an autopilot geofence), ``missions`` (a stored mission), ``sim`` (a simulator's run-time
+    knobs and, in process, its clock) and ``mission_pads`` (navigation by mission pads).
+    """
 
     url: str
+    fence: Geofence | None = None
+    missions: Missions | None = None
+    sim: SimControls | None = None
+    mission_pads: MissionPads | None = None
 
     @abc.abstractmethod
     async def connect(self, timeout_s: float = 10.0) -> None:

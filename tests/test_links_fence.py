@@ -101,9 +101,10 @@ def test_bands_and_zones_round_trip_over_the_fence_protocol() -> None:
         assert isinstance(v, MavlinkVehicle)
         await v.connect(timeout_s=10.0)
         try:
-            await v.upload_fence([SQUARE, SQUARE[::-1]], bands=[(20.0, 40.0), (0.0, math.inf)],
-                                 zones=[circle, keep_in])
-            got = await v.download_fence_zones()
+            await v.fence.upload_fence([SQUARE, SQUARE[::-1]],
+                                       bands=[(20.0, 40.0), (0.0, math.inf)],
+                                       zones=[circle, keep_in])
+            got = await v.fence.download_fence_zones()
             assert [(z.centre is None, z.inclusion) for z in got] == [
                 (True, False), (True, False), (False, False), (False, True)]
             assert (got[0].floor, got[0].ceiling) == (20.0, 40.0)
@@ -114,7 +115,7 @@ def test_bands_and_zones_round_trip_over_the_fence_protocol() -> None:
             for p, q in zip(SQUARE, got[0].ring, strict=True):
                 assert math.dist(p, q) < 0.05
             # the 2D view keeps its old shape: exclusion polygons only
-            assert [len(r) for r in await v.download_fence()] == [4, 4]
+            assert [len(r) for r in await v.fence.download_fence()] == [4, 4]
             # what the simulator enforces is what was uploaded
             c = sim.copter
             assert c.in_fence(150.0, 0.0, 30.0) and not c.in_fence(-80.0, 40.0, 40.0)
@@ -125,10 +126,10 @@ def test_bands_and_zones_round_trip_over_the_fence_protocol() -> None:
             await v.set_param("FENCE_ENABLE", 1.0)
             # a fence preloaded in the simulator (skyway sim mavlink --fence) downloads too
             sim.set_fence_zones([FenceZone(SQUARE, floor=10.0, ceiling=60.0)])
-            back = await v.download_fence_zones()
+            back = await v.fence.download_fence_zones()
             assert len(back) == 1 and (back[0].floor, back[0].ceiling) == (10.0, 60.0)
             with pytest.raises(ValueError, match="bands"):
-                await v.upload_fence([SQUARE], bands=[])
+                await v.fence.upload_fence([SQUARE], bands=[])
         finally:
             await v.close()
 

@@ -162,10 +162,10 @@ def test_mission_upload_survives_a_lost_item_and_a_lost_ack(
         try:
             relay.drop_once(UP, lambda m: m.get_type() == "MISSION_ITEM_INT" and m.seq == 2)
             relay.drop_once(DOWN, lambda m: m.get_type() == "MISSION_ACK")
-            await v.upload_mission(items)
+            await v.missions.upload_mission(items)
             assert [d for d, _ in relay.dropped] == [UP, DOWN]
             assert [it.command for it in sim.missions[0][1:]] == [i.command for i in items]
-            back = await v.download_mission()
+            back = await v.missions.download_mission()
             for a, b in zip(items, back, strict=True):
                 assert a.command == b.command
                 assert math.dist((a.x, a.y, a.z), (b.x, b.y, b.z)) < 0.05

@@ -78,7 +78,7 @@ async def sigkill_and_restart(transport: str) -> None:
         assert url == want
         await v.connect(timeout_s=START_TIMEOUT_S)
         # --fence preloaded the map's no-fly zones, floor/ceiling bands and all
-        zones = await v.download_fence_zones()
+        zones = await v.fence.download_fence_zones()
         want_bands = [(z.floor, z.ceiling) for z in load_map("testbed").no_fly]
         got = [(z.floor, z.ceiling) for z in zones]
         assert len(got) == len(want_bands) == 3 and any(math.isfinite(c) for _, c in want_bands)

@@ -150,22 +150,22 @@ def test_mission_and_fence_round_trip(sim_udp: tuple[MavSim, str]) -> None:
         v = backend(url)
         await v.connect(timeout_s=10.0)
         try:
-            await v.upload_mission(items)
-            back = await v.download_mission()
+            await v.missions.upload_mission(items)
+            back = await v.missions.download_mission()
             assert [i.command for i in back] == [i.command for i in items]
             for a, b in zip(items, back, strict=True):
                 assert math.dist((a.x, a.y, a.z), (b.x, b.y, b.z)) < 0.05
                 assert a.param1 == b.param1
             assert len(sim.missions[0]) == len(items) + 1  # seq 0 is home
-            await v.upload_fence(fence)
-            got = await v.download_fence()
+            await v.fence.upload_fence(fence)
+            got = await v.fence.download_fence()
             assert [len(r) for r in got] == [3, 4]
             for ring_a, ring_b in zip(fence, got, strict=True):
                 for p, q in zip(ring_a, ring_b, strict=True):
                     assert math.dist(p, q) < 0.05
             assert sim.copter.in_fence(230.0, 220.0) and not sim.copter.in_fence(0.0, 0.0)
-            await v.upload_fence([])
-            assert await v.download_fence() == [] and sim.copter.fence == []
+            await v.fence.upload_fence([])
+            assert await v.fence.download_fence() == [] and sim.copter.fence == []
             # Home and the EKF origin come from the vehicle (asked for, never assumed); the
             # targets go above home (GLOBAL_RELATIVE_ALT_INT), so the map's z is the sim's.
             assert v.state.home is not None and v.state.ekf_origin is not None
@@ -302,11 +302,11 @@ def test_commands_denied_with_mav_result(sim_udp: tuple[MavSim, str]) -> None:
             assert sim.copter.state.soc == pytest.approx(0.9)
             assert await v.set_param("SIM_DRAIN_FACTOR", 1.5) == 1.5
             assert sim.params["SIM_DRAIN_FACTOR"] == 1.5
-            v.payload_kg = 2.5  # fire-and-forget PARAM_SET, as ``skyway fly`` sets it
+            v.sim.payload_kg = 2.5  # fire-and-forget PARAM_SET, as ``skyway fly`` sets it
             deadline = time.monotonic() + 2.0
             while sim.params["SIM_PAYLOAD_KG"] != 2.5 and time.monotonic() < deadline:
                 await asyncio.sleep(0.02)
-            assert sim.params["SIM_PAYLOAD_KG"] == 2.5 and v.payload_kg == 2.5
+            assert sim.params["SIM_PAYLOAD_KG"] == 2.5 and v.sim.payload_kg == 2.5
             with pytest.raises(LinkTimeout, match="NO_SUCH_PARAM"):
                 await v.set_param("NO_SUCH_PARAM", 1.0, timeout_s=0.1)
         finally:

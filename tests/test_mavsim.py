@@ -182,7 +182,7 @@ def test_auto_mission_executes(sim: MavSim) -> None:
         assert isinstance(v, MavlinkVehicle)
         await v.connect(timeout_s=10.0)
         try:
-            await v.upload_mission([
+            await v.missions.upload_mission([
                 MissionItem(mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 15.0),
                 MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, 30.0, 0.0, 15.0),
                 MissionItem(mavlink.MAV_CMD_NAV_LOITER_TIME, 30.0, 30.0, 25.0, param1=10.0),

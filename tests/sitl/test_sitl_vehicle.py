@@ -198,14 +198,14 @@ def test_no_fly_fence_uploads_and_reads_back(sitl: Sitl, world: tuple[Any, Any])
         v = client(sitl, graph, profile)
         await v.connect()
         try:
-            await v.upload_fence(rings)
-            back = await v.download_fence()
+            await v.fence.upload_fence(rings)
+            back = await v.fence.download_fence()
             assert [len(r) for r in back] == [len(r) for r in rings]
             for ra, rb in zip(rings, back, strict=True):
                 for p, q in zip(ra, rb, strict=True):
                     assert math.dist(p, q) < 0.05  # 1e-7 degrees on the wire
-            await v.upload_fence([])
-            assert await v.download_fence() == []
+            await v.fence.upload_fence([])
+            assert await v.fence.download_fence() == []
         finally:
             await v.close()
 
