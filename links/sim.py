@@ -1,12 +1,13 @@
 """The ``sim`` backend: an in-process simulated copter, no sockets, for fast tests and demos.
 
-It steps the same ``links.kinematics.Copter`` as the MAVLink simulator in an asyncio task, on a
+It steps the same ``links.copter.Copter`` as the MAVLink simulator in an asyncio task, on a
 ``links.simclock.LoopClock``: ``opts.speedup`` times the event loop's clock. On an ordinary loop
 that is a sped-up real-time flight; on ``gcs.simtime.VirtualTimeLoop`` (speedup 1) the loop's
 time is vehicle time, shared with the mission runner, so the flight is deterministic. Landing
 on a pad with a charger recharges it; ``drain_factor`` and ``payload_kg`` may be changed at run
 time (headwind injection, parcels); below ``failsafe_soc`` (the profile's reserve) it lands
-where it is.
+where it is. Its one optional capability is ``sim``, itself (``links.capabilities.SimControls``:
+those knobs and its ``clock``); it has no geofence, stored mission or mission pads.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from links.kinematics import PHYSICS_DT, Copter, LocalFrame, battery_voltage
+from links.copter import Copter
+from links.frames import LocalFrame
+from links.kinematics import PHYSICS_DT, battery_voltage
 from links.simclock import LoopClock
 from links.vehicle import (
     CommandDenied,
@@ -50,6 +53,7 @@ class SimVehicle(Vehicle):
         self.copter.set_mode("GUIDED")
         self.frame = LocalFrame(opts.origin)
         self.clock = LoopClock(opts.speedup)
+        self.sim: SimVehicle = self  # its own knobs and clock are the simulator controls
         self._task: asyncio.Task[None] | None = None
         self._telemetry: Telemetry | None = None
         self._changed: asyncio.Event | None = None
