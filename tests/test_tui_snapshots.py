@@ -67,8 +67,6 @@ def test_snapshot_mid_flight(snap_compare: Any, sydney: Any) -> None:
         assert slot is not None
         await _wait(pilot, lambda: slot.state == LinkState.CONNECTED)
         world = app.world
-        world.hold()  # the simulator and the runner now move only when the test says so
-        world.set_speedup(None)  # and then as fast as the CPU goes: the same steps at any speed
         await _plan(pilot)
         await pilot.press("f")
         await _wait(pilot, lambda: app.runner is not None)
@@ -86,4 +84,10 @@ def test_snapshot_mid_flight(snap_compare: Any, sydney: Any) -> None:
         assert t is not None and t.armed and t.speed_mps > 1.0
         await pilot.pause(0.3)
 
-    assert snap_compare(_app(sydney, ("sim",)), terminal_size=SIZE, run_before=fly_then_pause)
+    app = _app(sydney, ("sim",))
+    # Held from its first instant (the vehicle connects at world time 0, its physics ticks
+    # from there): the simulator and the runner move only when the test says so, and then as
+    # fast as the CPU goes: the same steps at any speed, on any machine.
+    app.world.hold()
+    app.world.set_speedup(None)
+    assert snap_compare(app, terminal_size=SIZE, run_before=fly_then_pause)
