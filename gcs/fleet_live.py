@@ -150,6 +150,23 @@ class LiveBook:
             b.stays[k + 1:] = [e]
             self._record("booked", did, why, [e])
 
+    def extend(self, did: str, legs: Sequence[Leg], why: str) -> list[str]:
+        """More legs at the end of ``did``'s schedule (an order given while the fleet flies):
+        its last stay ends at the first one's lift-off, each leg's stops and touchdown stay
+        are booked, the last stay for good. The drones whose bookings now clash are returned."""
+        b = self.drones[did]
+        tail = b.stays[-1]
+        self.book.cut(tail, max(legs[0].depart_s, tail.t0))
+        added = [tail]
+        for j, leg in enumerate(legs):
+            b.stops.append([self.book.add(s.node, did, s.arrive_s, s.depart_s)
+                            for s in leg.plan.stops])
+            nxt = legs[j + 1].depart_s if j + 1 < len(legs) else FOREVER
+            b.stays.append(self.book.add(leg.destination, did, leg.touchdown_s, nxt))
+            added += [*b.stops[-1], b.stays[-1]]
+        self._record("booked", did, why, added)
+        return self.clashes(added, did)
+
     # -- questions -------------------------------------------------------------------------
     def fits(self, did: str, landings: Sequence[tuple[str, float, float]]) -> bool:
         """Whether ``did`` may land as ``landings`` say, given the others' bookings."""
@@ -236,6 +253,10 @@ class Flown:
         got = self._open.pop(drone, None)
         if got is not None:
             self.intervals.append(Landed(got[0], drone, got[1], t))
+
+    def landed_now(self) -> list[Landed]:
+        """The drones landed now, each from its touchdown (t1 None), by drone."""
+        return [Landed(pad, drone, t, None) for drone, (pad, t) in sorted(self._open.items())]
 
     def close(self) -> None:
         """End of the run: every drone still landed stays (an open interval)."""

@@ -146,6 +146,7 @@ class _Ctx:
     options: Any = None
     coordinate: bool = True
     time_scale: float = 1.0  # fleet seconds per loop second
+    live: Any = None  # gcs.fleet_orders.LiveOrders: events out, orders in while flying
 
     def notify(self, others: list[str], why: str) -> None:
         """Tell the drones whose bookings clash now: one in the air gets the pad busy."""
@@ -172,6 +173,7 @@ async def fly_fleet(
     planner: str = "mixed", hold: Mapping[str, float] | None = None,
     flights: Path | None = None, fleet_log: FlightLog | None = None,
     time_scale: float = 1.0, connect_timeout_s: float = 10.0, coordinate: bool = True,
+    live: Any = None,
 ) -> FleetRun:
     """Fly ``fp`` with one vehicle per drone (connected here, closed at the end).
 
@@ -179,7 +181,9 @@ async def fly_fleet(
     late: a later ready than planned). ``flights``: where each drone's flight log goes
     (None: no logs). ``time_scale``: vehicle seconds per loop second (1 on a virtual loop).
     ``coordinate`` False: each drone flies its plan as given, whatever the others do (a
-    baseline, to see the conflicts that moving the bookings avoids).
+    baseline, to see the conflicts that moving the bookings avoids). ``live``: a
+    ``gcs.fleet_orders.LiveOrders`` that sees every event and may give a drone more legs while
+    the fleet flies (its drones then wait for more instead of ending; cancel the run to end).
     """
     from gcs.runner import RunnerOptions
 
@@ -202,7 +206,8 @@ async def fly_fleet(
     starts = {d.id: (d.start, d.ready_s) for d in drones}
     book = LiveBook(fp, slots, busy, starts, log=lambda r: log(r))
     ctx = _Ctx(graph=graph, planner=planner, book=book, flown=Flown(), now=now, log=log,
-               options=RunnerOptions(), coordinate=coordinate, time_scale=time_scale)
+               options=RunnerOptions(), coordinate=coordinate, time_scale=time_scale,
+               live=live)
     log({"kind": "fleet_start", "strategy": fp.strategy, "drones": [d.id for d in drones]})
     for a in fp.assignments:
         log({"kind": "assignment", "order": a.order, "drone": a.drone,
@@ -211,10 +216,13 @@ async def fly_fleet(
     legs = schedules(fp)
     for d in drones:
         ctx.flown.land(d.id, d.start, d.ready_s)
+        legs.setdefault(d.id, [])  # one list per drone: a live fleet appends to it
+    if live is not None:
+        live.attach(ctx, legs, drones, vehicles)
     hold = dict(hold or {})
     try:
         runs = await asyncio.gather(*(
-            _fly_drone(ctx, d, legs.get(d.id, []), vehicles[d.id], hold.get(d.id), flights)
+            _fly_drone(ctx, d, legs[d.id], vehicles[d.id], hold.get(d.id), flights)
             for d in drones))
     finally:
         for v in vehicles.values():
@@ -344,11 +352,16 @@ async def _fly_drone(ctx: _Ctx, drone: Drone, legs: list[tuple[str | None, Leg]]
         if hold is not None and hold > drone.ready_s and legs:
             late = ctx.book.stays_until(did, 0, hold, f"held until {hold:.1f} s")
             ctx.notify(late, f"{did} is held on {drone.start} until {hold:.1f} s")
-        for k, (oid, leg) in enumerate(legs):
+        k = 0
+        while k < len(legs) or (ctx.live is not None and await ctx.live.more(did, k)):
+            oid, leg = legs[k]
             res = await _fly_leg(ctx, drone, k, oid, leg, legs, vehicle, hold, log)
             run.legs.append(res)
+            k += 1
+            if ctx.live is not None:
+                ctx.live.leg_done(did, res)
             if res.outcome != "delivered":
-                for oid2, leg2 in legs[k + 1:]:
+                for oid2, leg2 in legs[k:]:
                     run.legs.append(LegFlown(oid2, leg2.source, leg2.destination,
                                              leg2.depart_s, math.nan, leg2.touchdown_s, None,
                                              "not-flown", "an earlier leg ended", 0, 0.0))
@@ -429,6 +442,8 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
             ctx.notify(clash, f"{did} replanned: {ev.why}")
 
     runner.subscribe(on_event)
+    if ctx.live is not None:
+        runner.subscribe(lambda ev: ctx.live.event(did, ev))
     if log is not None:
         log.write({"kind": "start", "drone": did, "order": oid, "leg": k,
                    "source": leg.source, "destination": leg.destination,

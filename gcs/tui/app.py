@@ -159,6 +159,10 @@ class SkywayApp(App[None]):
         self.log_event(f"map {self.setup.city.name}: {self.graph.number_of_nodes()} nodes, "
                        f"{self.graph.number_of_edges()} edges; drone {self.profile.name}")
         self._sync_map_marks()
+        if self.setup.fleet is not None:  # a fleet to fly: the fleet view's tabs
+            from gcs.tui.fleetview import mount_fleet
+
+            mount_fleet(self)
         for url in self.setup.vehicles:
             self.connect_vehicle(url)
         self.set_interval(0.25, self.vehicle_links.check_links)

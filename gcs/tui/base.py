@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, overload
 
+from gcs.fleet_session import FleetSetup
 from gcs.tui.commandbar import VehicleCommand
 from gcs.tui.form import DeliveryForm
 from gcs.tui.scene import Scene
@@ -40,6 +41,7 @@ class GcsSetup:
     planner: str | None = None
     connect_timeout_s: float = 90.0  # an ArduPilot cold boot waits for its GPS and EKF
     show_timings: bool = True  # solve times in the plan summary (off for snapshot tests)
+    fleet: FleetSetup | None = None  # a fleet to fly and watch (gcs.tui.fleetview)
 
 
 class PadMarks(Protocol):

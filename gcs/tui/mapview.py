@@ -1,5 +1,6 @@
 """The map canvas: buildings shaded by height, hatched no-fly zones, dim skyway edges, the bright
-planned path with its stops, pads marked busy, and the drone as an arrow showing its heading.
+planned path with its stops, pads marked busy, and the drone as an arrow showing its heading
+(a fleet: every drone's arrow with its label).
 
 Drawn in braille (2 x 4 dots per cell) over cell backgrounds. Static layers come from
 :mod:`gcs.tui.scene` and are cached per view; a frame only adds the path and the drone. Keys and
@@ -40,7 +41,8 @@ NOFLY_BG = "#3b1016"
 (FG_NONE, FG_EDGE, FG_PATH, FG_HATCH, FG_STOP, FG_SOURCE, FG_DEST, FG_DRONE, FG_PICK,
  FG_BUSY) = range(10)
 FG = ("#c0c8d0", "#2f4a5c", "#ffd23f", "#c8404c", "#ff9f1c", "#4cd964", "#ff4fd8", "#00e5ff",
-      "#ffffff", "#ff3b30")
+      "#ffffff", "#ff3b30", "#9fb8ff")
+FG_FLEET = 10  # the other drones of a fleet
 HATCH = ord("╱")
 STOP_GLYPH, SOURCE_GLYPH, DEST_GLYPH, PICK_GLYPH, BUSY_GLYPH = "●", "◉", "◎", "◌", "⊘"
 
@@ -52,6 +54,24 @@ class Drone:
     x: float
     y: float
     heading_deg: float
+
+
+@dataclass(frozen=True, slots=True)
+class FleetMark:
+    """A drone of a fleet: drawn as its heading's arrow with its label to the right."""
+
+    label: str
+    x: float
+    y: float
+    heading_deg: float
+
+
+def scale_label(m_per_dot: float) -> str:
+    """The map's scale: metres, or centimetres below one metre a dot (the testbed)."""
+    if m_per_dot >= 0.995:
+        return f"1 dot ≈ {m_per_dot:.1f} m"
+    cm = m_per_dot * 100
+    return f"1 dot ≈ {cm:.1f} cm" if cm < 9.95 else f"1 dot ≈ {cm:.0f} cm"
 
 
 class _Styles:
@@ -66,7 +86,7 @@ class _Styles:
             fg, bg = divmod(key, 16)
             bgc = BASE_BG if bg == 0 else NOFLY_BG if bg == 15 else SHADES[bg - 1]
             style = Style(color=FG[fg], bgcolor=bgc,
-                          bold=fg in (FG_PATH, FG_DRONE, FG_STOP, FG_BUSY))
+                          bold=fg in (FG_PATH, FG_DRONE, FG_STOP, FG_BUSY, FG_FLEET))
             self._cache[key] = style
         return style
 
@@ -123,6 +143,7 @@ class MapView(Widget, can_focus=True):
     source: reactive[str | None] = reactive(None)
     destination: reactive[str | None] = reactive(None)
     drone: reactive[Drone | None] = reactive(None)
+    fleet: reactive[tuple[FleetMark, ...]] = reactive(())
 
     class Picked(Message):
         """A node was clicked on the map."""
@@ -170,7 +191,7 @@ class MapView(Widget, can_focus=True):
 
     def _update_title(self) -> None:
         if self._view is not None:
-            self.border_subtitle = f"1 dot ≈ {self._view.m_per_dot:.1f} m"
+            self.border_subtitle = scale_label(self._view.m_per_dot)
 
     def action_zoom(self, factor: float, col: int | None = None, row: int | None = None) -> None:
         """Zoom by ``factor`` keeping the given cell (default: the centre) fixed."""
@@ -222,6 +243,9 @@ class MapView(Widget, can_focus=True):
     def watch_drone(self) -> None:
         self._invalidate()
 
+    def watch_fleet(self) -> None:
+        self._invalidate()
+
     # -- drawing ---------------------------------------------------------------------------------
     def redraw(self) -> list[Strip]:
         """Rebuild the frame now (static layers stay cached): what one telemetry update costs."""
@@ -245,6 +269,12 @@ class MapView(Widget, can_focus=True):
         self._mark(overlays, self.busy, BUSY_GLYPH, FG_BUSY)  # over a stop: the conflict shows
         self._mark(overlays, [self.source] if self.source else [], SOURCE_GLYPH, FG_SOURCE)
         self._mark(overlays, [self.destination] if self.destination else [], DEST_GLYPH, FG_DEST)
+        for mark in self.fleet:
+            at = view.cell_of(mark.x, mark.y)
+            if at is not None:
+                overlays[at] = (heading_arrow(mark.heading_deg), FG_FLEET)
+                for k, ch in enumerate(mark.label[:8], start=1):
+                    overlays.setdefault((at[0] + k, at[1]), (ch, FG_FLEET))
         if self.drone is not None:
             cell = view.cell_of(self.drone.x, self.drone.y)
             if cell is not None:

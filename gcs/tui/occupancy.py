@@ -1,0 +1,74 @@
+"""Pad occupancy over time: one strip per busy pad, from the fleet's start to its last booking.
+
+Each cell of a strip is a slice of fleet time: ``█`` a drone was landed there (as flown), ``▒``
+a drone is booked to be (ahead of now), ``▓`` the pad is full (as many drones as its slots),
+blank free; ``│`` marks now. To the right, the drones that use the pad. The text is a pure
+function of the snapshot (``strip``), so it is tested without a terminal.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from rich.text import Text
+from textual.widgets import Static
+
+from gcs.fleet_session import Booking, FleetSnapshot
+
+LANDED, BOOKED, FULL, FREE, NOW = "█", "▒", "▓", "·", "│"
+
+
+def timeline_end(snap: FleetSnapshot) -> float:
+    """The strips' right end: the last finite booking or now, whichever is later."""
+    ends = [b.t1 if b.t1 is not None else b.t0 for bs in snap.pads.values() for b in bs]
+    return max([snap.t, *ends, 1.0])
+
+
+def strip(bookings: Sequence[Booking], slots: int, t_end: float, width: int,
+          now: float) -> str:
+    """One pad's strip over [0, ``t_end``) in ``width`` cells (see the module docstring)."""
+    dt = t_end / max(width, 1)
+    cells: list[str] = []
+    now_cell = min(int(now / dt), width - 1) if dt > 0 else -1
+    for k in range(width):
+        a, b = k * dt, (k + 1) * dt
+        here = [x for x in bookings
+                if x.t0 < b and (x.t1 is None or x.t1 > a or (x.t1 == x.t0 and a <= x.t0))]
+        if k == now_cell:
+            cells.append(NOW)
+        elif not here:
+            cells.append(FREE)
+        elif len({x.drone for x in here}) >= slots and slots > 1:
+            cells.append(FULL)
+        else:
+            cells.append(LANDED if any(x.flown for x in here) else BOOKED)
+    return "".join(cells)
+
+
+def strips_text(snap: FleetSnapshot, width: int = 40) -> Text:
+    """Every busy pad's strip with its name and the drones on it."""
+    out = Text()
+    if not snap.pads:
+        out.append("no pad used yet", style="dim")
+        return out
+    t_end = timeline_end(snap)
+    name_w = max(len(p) for p in snap.pads)
+    out.append(f"{'':{name_w}}  0 s{'':{max(width - 12, 1)}}{t_end:7.0f} s\n", style="dim")
+    for pad, bs in snap.pads.items():
+        slots = snap.slots.get(pad, 1)
+        drones = sorted({b.drone for b in bs})
+        out.append(f"{pad:>{name_w}} ", style="bold")
+        out.append(strip(bs, slots, t_end, width, snap.t), style="cyan")
+        out.append(f" {slots} slot{'s' if slots > 1 else ''}: {', '.join(drones)}\n",
+                   style="dim")
+    out.append(f"{LANDED} landed  {BOOKED} booked  {FULL} full  {NOW} now "
+               f"({snap.t:.0f} s)", style="dim")
+    return out
+
+
+class OccupancyStrips(Static):
+    """The per-pad occupancy strips of the fleet view."""
+
+    def show(self, snap: FleetSnapshot) -> None:
+        width = max(self.size.width - 30, 20) if self.size.width else 40
+        self.update(strips_text(snap, width))

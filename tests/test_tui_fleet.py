@@ -1,0 +1,273 @@
+"""The ground station as a fleet view (``App.run_test``): the README's fleet example flown end to
+end on ``sim`` drones at a high speedup, on the fleet's own paced simulated clock; the fleet
+table, the orders queue, the pad strips, a drone selected into the single-vehicle panels, an
+order typed while the fleet flies, and the testbed's scale in centimetres.
+
+Every wait is bounded and waits for a state, never for a time: the fleet's outcome does not
+depend on how fast this machine runs it. The fleet plan is checked by the independent checker
+(``tests.fleet_checker``), the landed intervals as flown against the pads' slots here.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import shlex
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from rich.console import Console
+from textual.pilot import Pilot
+from textual.widgets import DataTable, RichLog, Static
+
+from gcs.cli import build_parser, main
+from gcs.cmd_gcs import gcs_setup
+from gcs.fleet_session import Booking, FleetSnapshot
+from gcs.tui.app import SkywayApp
+from gcs.tui.fleetview import FleetPanel
+from gcs.tui.mapview import MapView, scale_label
+from gcs.tui.occupancy import BOOKED, LANDED, strip
+from gcs.tui.telemetry import TelemetryPanel
+from tests.fleet_checker import check
+
+ROOT = Path(__file__).resolve().parents[1]
+SIZE = (170, 50)
+SPEEDUP = "100"  # fleet seconds per wall second, when the machine keeps up
+INF = float("inf")
+
+
+def readme_gcs_fleet_command() -> list[str]:
+    """The README's fleet example in the ground station: its ``skyway gcs --fleet`` line."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    lines = [ln.strip() for ln in text.splitlines()
+             if re.match(r"(\.venv/bin/)?skyway gcs .*--fleet", ln.strip())]
+    assert lines, "the README shows no 'skyway gcs --fleet' example"
+    words = shlex.split(lines[0])
+    return words[words.index("gcs"):]
+
+
+@pytest.fixture
+def data_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    d = tmp_path / "data"
+    monkeypatch.setenv("SKYWAY_DATA_DIR", str(d))
+    monkeypatch.chdir(ROOT)  # the README's paths are relative to the clone
+    return d
+
+
+def app_for(argv: list[str]) -> SkywayApp:
+    args = build_parser().parse_args(argv)
+    return SkywayApp(gcs_setup(args))
+
+
+def snap_of(app: SkywayApp) -> FleetSnapshot | None:
+    return app.query_one(FleetPanel).snap
+
+
+async def until(pilot: Pilot[Any], cond: Callable[[], bool], timeout: float, what: str) -> None:
+    t0 = time.monotonic()
+    while not cond():
+        if time.monotonic() - t0 > timeout:
+            app = pilot.app
+            assert isinstance(app, SkywayApp)
+            s = snap_of(app)
+            pytest.fail(f"timed out after {timeout} s waiting for {what}; fleet at "
+                        f"{s.t if s else None} s, orders "
+                        f"{[(o.id, o.state) for o in s.orders] if s else None}; log: "
+                        f"{app.event_log.lines_text[-6:]}")
+        await pilot.pause(0.05)
+
+
+def all_delivered(app: SkywayApp, ids: set[str]) -> Callable[[], bool]:
+    def cond() -> bool:
+        s = snap_of(app)
+        if s is None:
+            return False
+        got = {o.id: o.state for o in s.orders}
+        return (ids <= set(got) and all(got[i] == "delivered" for i in ids)
+                and all(d.state == "idle" for d in s.drones))
+    return cond
+
+
+def column(table: DataTable[Any], key: str) -> list[str]:
+    return [str(table.get_cell(r, key)) for r in table.rows]
+
+
+def peak_landed(flown: tuple[tuple[str, str, float, float | None], ...]) -> dict[str, int]:
+    """Most drones landed at once per pad, from the flown [t0, t1) intervals (None: open)."""
+    out: dict[str, int] = {}
+    for pad in {f[0] for f in flown}:
+        ivs = [(t0, INF if t1 is None else t1) for p, _d, t0, t1 in flown if p == pad]
+        out[pad] = max(sum(1 for a, b in ivs if a <= t < b or a == t == b) for t, _ in ivs)
+    return out
+
+
+def rendered(renderable: Any) -> str:
+    console = Console(width=160, record=True, file=io.StringIO())
+    console.print(renderable)
+    return console.export_text()
+
+
+def test_the_readme_fleet_example_flies_end_to_end_in_the_ground_station(
+        data_dir: Path) -> None:
+    argv = [*readme_gcs_fleet_command(), "--speedup", SPEEDUP]
+    args = build_parser().parse_args(argv)
+    fleet_file, orders_file = Path(args.fleet), Path(args.orders)
+    order_lines = orders_file.read_text().splitlines()
+    order_ids = {json.loads(ln)["id"] for ln in order_lines if ln.strip()}
+    app = SkywayApp(gcs_setup(args))
+    setup = app.setup.fleet
+    assert setup is not None
+    # The plan the ground station flies passes the independent checker.
+    drones = [{"id": d.id, "start": d.start, "soc": d.soc, "ready_s": d.ready_s,
+               "profile": d.profile} for d in setup.planning]
+    assert check(setup.plan.to_json(), app.graph, drones, order_lines) == []
+    assert {a.order for a in setup.plan.assignments if a.order} == order_ids
+
+    async def run() -> None:
+        async with app.run_test(size=SIZE) as pilot:
+            await until(pilot, all_delivered(app, order_ids), 90, "every order delivered")
+            s = snap_of(app)
+            assert s is not None and not s.error
+            # The fleet table: every drone, idle at the end, with its SoC.
+            table = app.query_one("#fleet-drones", DataTable)
+            await until(pilot, lambda: column(table, "state") == ["idle"] * len(s.drones),
+                        10, "the fleet table to show the final states")
+            assert column(table, "drone") == [d.id for d in setup.drones]
+            assert all(c.endswith("%") for c in column(table, "SoC"))
+            # The orders queue: every order, delivered, with its touchdown.
+            orders = app.query_one("#fleet-orders", DataTable)
+            assert set(column(orders, "order")) == order_ids
+            assert set(column(orders, "state")) == {"delivered"}
+            assert all(c != "-" for c in column(orders, "ETA"))
+            # Pad strips: a pad a drone delivered to shows its landing.
+            pads = str(app.query_one("#fleet-pads", Static).render())
+            dest = json.loads(order_lines[0])["destination"]
+            row = next(ln for ln in pads.splitlines() if ln.strip().startswith(f"{dest} "))
+            assert LANDED in row, pads
+            # As flown: no pad ever held more drones than its slots.
+            assert s.conflicts == 0
+            slots = {str(v): a["pad"].slots for v, a in app.graph.nodes(data=True)}
+            assert all(n <= slots[p] for p, n in peak_landed(s.flown).items()), s.flown
+            # Every drone on the map with its label (the selected one as the drone arrow).
+            view = app.query_one(MapView)
+            assert {m.label for m in view.fleet} == {d.id for d in setup.drones[1:]}
+            assert view.drone is not None
+            frame = "".join(seg.text for strip_ in view.frame() for seg in strip_)
+            assert all(d.id in frame for d in setup.drones[1:])
+            # The testbed is 3 m across: its scale reads in centimetres.
+            assert re.fullmatch(r"1 dot ≈ \d+(\.\d)? cm", str(view.border_subtitle)), \
+                view.border_subtitle
+            # Every drone's events in the event log, prefixed by the drone.
+            for d in setup.drones:
+                assert any(ln.startswith(f"{d.id}: delivered") or
+                           ln.startswith(f"{d.id}: at ") for ln in app.event_log.lines_text)
+        assert fleet_file.exists()
+
+    import asyncio
+
+    asyncio.run(run())
+    logs = list((data_dir / "fleets").glob("*.jsonl"))
+    assert len(logs) == 1
+    recs = [json.loads(x) for x in logs[0].read_text().splitlines()]
+    assert {r["order"] for r in recs if r["kind"] == "assignment" and r["order"]} == order_ids
+
+
+def test_select_a_drone_and_type_orders_while_the_fleet_flies(data_dir: Path) -> None:
+    app = app_for([*readme_gcs_fleet_command(), "--speedup", SPEEDUP])
+    setup = app.setup.fleet
+    assert setup is not None
+    second = setup.drones[1].id
+
+    async def run() -> None:
+        async with app.run_test(size=SIZE) as pilot:
+            await until(pilot, lambda: snap_of(app) is not None, 30, "a first snapshot")
+            # Select the second drone: its telemetry, its events, its arrow on the map.
+            table = app.query_one("#fleet-drones", DataTable)
+            table.focus()
+            await pilot.press("down")
+            panel = app.query_one(FleetPanel)
+            await until(pilot, lambda: panel.selected == second, 10, "the second drone")
+            tel = app.query_one(TelemetryPanel)
+            await until(pilot, lambda: tel.vehicle.startswith(second), 10, "its telemetry")
+            await until(pilot, lambda: tel.telemetry is not None, 10, "its telemetry")
+            log = app.query_one("#fleet-events", RichLog)
+            assert log.border_title == f"{second} events"
+            await until(pilot, lambda: bool(log.lines), 10, "its events")
+            assert f"at {setup.drones[1].start}" in "".join(
+                seg.text for ln in log.lines for seg in ln)
+            assert second not in {m.label for m in app.query_one(MapView).fleet}
+            # Type orders while the fleet flies: one to plan, one with an unknown node.
+            app.query_one("#tab-orders").focus()
+            from textual.widgets import TabbedContent
+
+            app.query_one("#side", TabbedContent).active = "tab-orders"
+            await pilot.pause()
+            field = app.query_one("#fleet-order")
+            field.focus()
+            await pilot.pause()
+            await pilot.press(*"C E 0.01", "enter")
+            note = app.query_one("#fleet-order-note", Static)
+            assert "n1" in str(note.render())
+            await pilot.press(*"C NOWHERE", "enter")
+            assert "rejected" in str(note.render())
+            assert any("unknown node 'NOWHERE'" in ln for ln in app.event_log.lines_text)
+            ids = {o.id for o in setup.orders} | {"n1"}
+            await until(pilot, all_delivered(app, ids), 90, "n1 and the rest delivered")
+            s = snap_of(app)
+            assert s is not None
+            n1 = next(o for o in s.orders if o.id == "n1")
+            assert n1.typed and n1.drone in {d.id for d in setup.drones}
+            assert any(ln.text.startswith("assigned n1") for ln in s.events[n1.drone])
+            assert any(ln.text == "delivered n1 at E" for ln in s.events[n1.drone])
+            assert any(ln.startswith("order n1 C → E: to ") for ln in app.event_log.lines_text)
+            assert s.conflicts == 0
+            slots = {str(v): a["pad"].slots for v, a in app.graph.nodes(data=True)}
+            assert all(n <= slots[p] for p, n in peak_landed(s.flown).items()), s.flown
+            orders = app.query_one("#fleet-orders", DataTable)
+            await until(pilot, lambda: "n1" in column(orders, "order"), 10, "n1 in the queue")
+            # A second order with the same id is refused by the fleet, not planned twice.
+            panel.add_order(next(o for o in setup.orders))
+            await until(pilot, lambda: any("already used" in ln
+                                           for ln in app.event_log.lines_text),
+                        10, "the duplicate refused")
+
+    import asyncio
+
+    asyncio.run(run())
+
+
+def test_a_strip_shows_landed_booked_and_now() -> None:
+    bs = [Booking("d1", 0.0, 10.0, True), Booking("d2", 20.0, 30.0, False)]
+    s = strip(bs, 1, 40.0, 8, now=15.0)
+    assert s[0:2] == LANDED * 2 and s[3] == "│" and s[4:6] == BOOKED * 2
+    assert s[6:] == "··"
+
+
+def test_the_scale_label_reads_centimetres_below_a_metre() -> None:
+    assert scale_label(2.5) == "1 dot ≈ 2.5 m"
+    assert scale_label(0.0137) == "1 dot ≈ 1.4 cm"
+    assert scale_label(0.25) == "1 dot ≈ 25 cm"
+
+
+def test_gcs_fleet_bad_input_exits_2(tmp_path: Path, data_dir: Path,
+                                     capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["gcs", "--map", "testbed", "--orders", "x.jsonl"]) == 2
+    assert "--fleet" in capsys.readouterr().err
+    mav = tmp_path / "mav.json"
+    mav.write_text(json.dumps({"drones": [{"id": "m", "start": "A",
+                                           "vehicle": "mavlink:udpin:127.0.0.1:14550"}]}))
+    assert main(["gcs", "--map", "testbed", "--fleet", str(mav)]) == 2
+    assert "drone 'm' flies mavlink" in capsys.readouterr().err
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"drones": [{"id": "x", "start": "NOWHERE"}]}))
+    assert main(["gcs", "--map", "testbed", "--fleet", str(bad)]) == 2
+    assert "'start'" in capsys.readouterr().err
+    fleet = ROOT / "examples" / "testbed-fleet.json"
+    assert main(["gcs", "--map", "testbed", "--fleet", str(fleet), "--orders", "-"]) == 2
+    assert "--orders -" in capsys.readouterr().err
+    assert main(["gcs", "--map", "testbed", "--fleet", str(fleet), "--strategy", "nope"]) == 2
+    assert "nope" in capsys.readouterr().err
