@@ -22,7 +22,7 @@ from typing import Any
 import pytest
 from rich.console import Console
 from textual.pilot import Pilot
-from textual.widgets import DataTable, RichLog, Static
+from textual.widgets import DataTable, Input, RichLog, Static, TabbedContent
 
 from gcs.cli import build_parser, main
 from gcs.cmd_gcs import gcs_setup
@@ -36,7 +36,7 @@ from tests.fleet_checker import check
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = (170, 50)
-SPEEDUP = "100"  # fleet seconds per wall second, when the machine keeps up
+SPEEDUP = "20"  # fleet seconds per wall second, when the machine keeps up
 INF = float("inf")
 
 
@@ -67,6 +67,10 @@ def snap_of(app: SkywayApp) -> FleetSnapshot | None:
     return app.query_one(FleetPanel).snap
 
 
+s0 = FleetSnapshot(t=0.0, drones=(), orders=(), pads={}, slots={}, events={},
+                   fleet_lines=(), conflicts=0, speedup=None)  # before the first
+
+
 async def until(pilot: Pilot[Any], cond: Callable[[], bool], timeout: float, what: str) -> None:
     t0 = time.monotonic()
     while not cond():
@@ -79,6 +83,19 @@ async def until(pilot: Pilot[Any], cond: Callable[[], bool], timeout: float, wha
                         f"{[(o.id, o.state) for o in s.orders] if s else None}; log: "
                         f"{app.event_log.lines_text[-6:]}")
         await pilot.pause(0.05)
+
+
+async def enter_order(pilot: Pilot[Any], text: str) -> None:
+    """Put ``text`` in the new-order field and press enter (pasted, not typed key by key: a
+    loaded machine makes every simulated key press wait for the app to go idle)."""
+    field = pilot.app.query_one("#fleet-order", Input)
+    field.focus()
+    await pilot.pause()
+    assert field.has_focus
+    field.value = ""
+    field.insert_text_at_cursor(text)
+    await pilot.press("enter")
+    await pilot.pause()
 
 
 def all_delivered(app: SkywayApp, ids: set[str]) -> Callable[[], bool]:
@@ -177,7 +194,9 @@ def test_the_readme_fleet_example_flies_end_to_end_in_the_ground_station(
 
 
 def test_select_a_drone_and_type_orders_while_the_fleet_flies(data_dir: Path) -> None:
-    app = app_for([*readme_gcs_fleet_command(), "--speedup", SPEEDUP])
+    # Real time at first, so that the order typed goes in while the plan is still being flown
+    # (its last touchdown is some 37 s in); then 40x to fly the rest.
+    app = app_for([*readme_gcs_fleet_command(), "--speedup", "1"])
     setup = app.setup.fleet
     assert setup is not None
     second = setup.drones[1].id
@@ -185,7 +204,27 @@ def test_select_a_drone_and_type_orders_while_the_fleet_flies(data_dir: Path) ->
     async def run() -> None:
         async with app.run_test(size=SIZE) as pilot:
             await until(pilot, lambda: snap_of(app) is not None, 30, "a first snapshot")
+            # Type orders while the fleet flies: one to plan, one with an unknown node.
+            app.query_one("#side", TabbedContent).active = "tab-orders"
+            await pilot.pause()
+            note = app.query_one("#fleet-order-note", Static)
+            await enter_order(pilot, "C E 0.01")
+            assert "n1" in str(note.render())
+            await enter_order(pilot, "C NOWHERE")
+            assert "rejected" in str(note.render())
+            assert any("unknown node 'NOWHERE'" in ln for ln in app.event_log.lines_text)
+            await until(pilot, lambda: any(ln.text.startswith("order n1 ")
+                                           for ln in (snap_of(app) or s0).fleet_lines),
+                        30, "n1 planned")
+            s = snap_of(app)
+            assert s is not None
+            given = next(ln for ln in s.fleet_lines if ln.text.startswith("order n1 "))
+            assert given.text.startswith("order n1 C → E: to "), given
+            assert given.t < setup.plan.makespan_s  # the fleet was flying its plan then
+            app.set_speed(40.0)
+            await until(pilot, lambda: (snap_of(app) or s0).speedup == 40.0, 10, "40x")
             # Select the second drone: its telemetry, its events, its arrow on the map.
+            app.query_one("#side", TabbedContent).active = "tab-fleet"
             table = app.query_one("#fleet-drones", DataTable)
             table.focus()
             await pilot.press("down")
@@ -200,37 +239,21 @@ def test_select_a_drone_and_type_orders_while_the_fleet_flies(data_dir: Path) ->
             assert f"at {setup.drones[1].start}" in "".join(
                 seg.text for ln in log.lines for seg in ln)
             assert second not in {m.label for m in app.query_one(MapView).fleet}
-            # Type orders while the fleet flies: one to plan, one with an unknown node.
-            app.query_one("#tab-orders").focus()
-            from textual.widgets import TabbedContent
-
-            app.query_one("#side", TabbedContent).active = "tab-orders"
-            await pilot.pause()
-            field = app.query_one("#fleet-order")
-            field.focus()
-            await pilot.pause()
-            await pilot.press(*"C E 0.01", "enter")
-            note = app.query_one("#fleet-order-note", Static)
-            assert "n1" in str(note.render())
-            await pilot.press(*"C NOWHERE", "enter")
-            assert "rejected" in str(note.render())
-            assert any("unknown node 'NOWHERE'" in ln for ln in app.event_log.lines_text)
             ids = {o.id for o in setup.orders} | {"n1"}
-            await until(pilot, all_delivered(app, ids), 90, "n1 and the rest delivered")
+            await until(pilot, all_delivered(app, ids), 120, "n1 and the rest delivered")
             s = snap_of(app)
             assert s is not None
             n1 = next(o for o in s.orders if o.id == "n1")
             assert n1.typed and n1.drone in {d.id for d in setup.drones}
             assert any(ln.text.startswith("assigned n1") for ln in s.events[n1.drone])
             assert any(ln.text == "delivered n1 at E" for ln in s.events[n1.drone])
-            assert any(ln.startswith("order n1 C → E: to ") for ln in app.event_log.lines_text)
             assert s.conflicts == 0
             slots = {str(v): a["pad"].slots for v, a in app.graph.nodes(data=True)}
             assert all(n <= slots[p] for p, n in peak_landed(s.flown).items()), s.flown
             orders = app.query_one("#fleet-orders", DataTable)
             await until(pilot, lambda: "n1" in column(orders, "order"), 10, "n1 in the queue")
-            # A second order with the same id is refused by the fleet, not planned twice.
-            panel.add_order(next(o for o in setup.orders))
+            # An order with an id already used is refused by the fleet, not planned twice.
+            panel.add_order(setup.orders[0])
             await until(pilot, lambda: any("already used" in ln
                                            for ln in app.event_log.lines_text),
                         10, "the duplicate refused")

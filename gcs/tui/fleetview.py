@@ -283,10 +283,12 @@ class FleetPanel(Widget):
 
 def _upsert(table: DataTable[Any], key: str, cells: tuple[Any, ...],
             cols: tuple[str, ...]) -> None:
-    """Add row ``key`` or update its cells in place (the cursor stays where it is)."""
-    if key in table.rows:
-        for col, value in zip(cols, cells, strict=True):
-            table.update_cell(key, col, value)
-    else:
+    """Add row ``key`` or update the cells of it that changed, in place (the cursor stays
+    where it is, and a row that did not change costs no redraw)."""
+    if key not in table.rows:
         table.add_row(*cells, key=key)
+        return
+    for col, value in zip(cols, cells, strict=True):
+        if str(table.get_cell(key, col)) != str(value):
+            table.update_cell(key, col, value)
 

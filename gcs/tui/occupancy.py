@@ -69,6 +69,12 @@ def strips_text(snap: FleetSnapshot, width: int = 40) -> Text:
 class OccupancyStrips(Static):
     """The per-pad occupancy strips of the fleet view."""
 
+    _shown = ""
+
     def show(self, snap: FleetSnapshot) -> None:
+        """Show ``snap``'s strips (no redraw when they read as before)."""
         width = max(self.size.width - 30, 20) if self.size.width else 40
-        self.update(strips_text(snap, width))
+        text = strips_text(snap, width)
+        if text.plain != self._shown:
+            self._shown = text.plain
+            self.update(text)
