@@ -112,8 +112,8 @@ class LiveBook:
         much as the touchdown is late (a stop it was not booked for is booked from ``t``)."""
         b = self.drones[did]
         e = next((x for x in b.stops[k] if x.pad == node and x in self.book.on(node)), None)
-        if e is None:
-            e = self.book.add(node, did, t, t)
+        if e is None:  # booked until it lifts off again (``lifted``): how long is not known
+            e = self.book.add(node, did, t, FOREVER)
             b.stops[k].append(e)
             self._record("booked", did, f"landed on {node} off the plan", [e])
             return self.clashes([e], did)
@@ -124,6 +124,14 @@ class LiveBook:
         self.book.version += 1
         self._record("moved", did, f"touched down on stop {node} {late:+.1f} s late", [e])
         return self.clashes([e], did)
+
+    def lifted(self, did: str, k: int, node: str, t: float) -> None:
+        """Drone ``did`` left ``node``, where it had landed off the plan of leg ``k``: that
+        open booking ends at ``t``."""
+        for e in self.drones[did].stops[k]:
+            if e.pad == node and e.t1 >= FOREVER and e in self.book.on(node):
+                self.book.cut(e, max(t, e.t0))
+                self._record("moved", did, f"lifted off {node}", [e])
 
     def stays_until(self, did: str, k: int, t1: float, why: str) -> list[str]:
         """Drone ``did`` stays where it stands (before leg ``k``) at least until ``t1``."""

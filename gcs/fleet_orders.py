@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -35,8 +34,6 @@ from gcs.events import (
 from planners.fleet_legs import DroneState, FleetNetwork, Insertion, move_away
 from planners.fleet_model import Drone, FleetPlan, Leg, Order
 from planners.fleet_strategy import best_insertion
-
-EVENTS_KEPT = 200  # per drone
 
 
 @dataclass
@@ -83,7 +80,7 @@ class LiveOrders:
         self.vehicles: Mapping[str, Any] = {}
         self.done: dict[str, int] = {}  # legs flown per drone
         self.ended: set[str] = set()  # drones whose flying ended (a leg not delivered)
-        self.events: dict[str, deque[Line]] = {}
+        self.events: dict[str, list[Line]] = {}  # per drone, in order
         self.fleet_lines: list[Line] = []  # assignments and rejections of new orders
         self._wake: dict[str, asyncio.Event] = {}
         self._net: FleetNetwork | None = None
@@ -97,7 +94,7 @@ class LiveOrders:
         self.drones = {d.id: d for d in drones}
         for d in drones:
             self.done[d.id] = 0
-            self.events[d.id] = deque(maxlen=EVENTS_KEPT)
+            self.events[d.id] = []
             self._wake[d.id] = asyncio.Event()
             n = len(legs.get(d.id, ()))
             self._say(d.id, f"at {d.start}, {n} leg(s) planned")

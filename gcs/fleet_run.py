@@ -318,9 +318,9 @@ async def _charge_deficit(ctx: _Ctx, did: str, leg: Leg, vehicle: Vehicle) -> fl
     return waited
 
 
-async def _watch_lift_off(ctx: _Ctx, did: str, vehicle: Vehicle) -> None:
+async def _watch_lift_off(ctx: _Ctx, did: str, vehicle: Vehicle, k: int, node: str) -> None:
     """Record the moment a drone landed at a stop leaves the ground (the runner reports the
-    next leg only once the climb is done)."""
+    next leg only once the climb is done); a landing off the plan is booked until then."""
     from links.vehicle import LandedState
 
     while True:
@@ -328,6 +328,7 @@ async def _watch_lift_off(ctx: _Ctx, did: str, vehicle: Vehicle) -> None:
         tel = vehicle.telemetry
         if tel is not None and tel.landed != LandedState.ON_GROUND:
             ctx.flown.lift(did, ctx.now())
+            ctx.book.lifted(did, k, node, ctx.now())
             return
 
 
@@ -425,7 +426,7 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
             if ev.node != leg.destination:
                 ctx.notify(ctx.book.stop_reached(did, k, ev.node, t),
                            f"{did} touched down on stop {ev.node} at {t:.1f} s")
-            watch.append(asyncio.ensure_future(_watch_lift_off(ctx, did, vehicle)))
+            watch.append(asyncio.ensure_future(_watch_lift_off(ctx, did, vehicle, k, ev.node)))
         elif isinstance(ev, Delivered):
             ctx.flown.land(did, ev.node, t)
             touchdown.append(t)
