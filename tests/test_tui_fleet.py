@@ -294,3 +294,77 @@ def test_gcs_fleet_bad_input_exits_2(tmp_path: Path, data_dir: Path,
     assert "--orders -" in capsys.readouterr().err
     assert main(["gcs", "--map", "testbed", "--fleet", str(fleet), "--strategy", "nope"]) == 2
     assert "nope" in capsys.readouterr().err
+
+
+def _sydney_fleet(seed: int, drones: int, orders: int) -> tuple[Any, list[Any], list[Any],
+                                                                list[str], list[str]]:
+    import argparse
+    import random
+
+    from gcs.cmd_map import network_from_args
+    from planners.fleet_model import parse_fleet, parse_orders
+
+    _city, graph, prof = network_from_args(argparse.Namespace(map="sydney-cbd", drone=None))
+    nodes = sorted(str(n) for n in graph.nodes)
+    rng = random.Random(seed)
+    fleet = {"drones": [{"id": f"d{k}", "start": s}
+                        for k, s in enumerate(rng.sample(nodes, drones))]}
+    lines = []
+    for k in range(orders):
+        a, b = rng.sample(nodes, 2)
+        lines.append(json.dumps({"id": f"o{k}", "source": a, "destination": b,
+                                 "payload_kg": round(rng.uniform(0, 3), 2),
+                                 "ready_s": round(rng.uniform(0, 600), 1)}))
+    ds = parse_fleet(fleet, set(nodes), prof)
+    os_, _rej, _n = parse_orders(lines, graph)
+    return graph, ds, os_, lines, nodes
+
+
+def test_orders_given_while_a_sydney_fleet_flies_are_delivered_without_conflicts() -> None:
+    """Headless and deterministic: on the virtual clock at max speed, orders handed in at
+    fixed fleet times (as the ground station hands them in) are planned against the live
+    book, flown and delivered; the flown landings never overfill a pad."""
+    import asyncio
+    import random
+
+    from gcs.fleet_orders import LiveOrders
+    from gcs.fleet_run import fly_fleet, open_vehicles, planning_drones
+    from gcs.simtime import run_virtual
+    from planners.fleet import plan_fleet
+    from planners.fleet_model import Order
+
+    graph, drones, orders, lines, nodes = _sydney_fleet(7, 4, 8)
+    planning = planning_drones(drones)
+    fp = plan_fleet(graph, planning, orders)
+    drone_dicts = [{"id": d.id, "start": d.start, "soc": d.soc, "ready_s": d.ready_s,
+                    "profile": d.profile} for d in planning]
+    assert check(fp.to_json(), graph, drone_dicts, lines) == []
+    live = LiveOrders(graph, planning, fp, orders, "mixed")
+    rng = random.Random(3)
+    given = [Order(f"n{k}", *rng.sample(nodes, 2), 1.0) for k in range(4)]
+    slots = {str(v): a["pad"].slots for v, a in graph.nodes(data=True)}
+
+    async def fly() -> list[dict[str, Any]]:
+        task = asyncio.ensure_future(fly_fleet(graph, drones, fp, open_vehicles(graph, drones),
+                                               live=live))
+        for k, order in enumerate(given):
+            while live.ctx is None or live.ctx.now() < 150.0 * (k + 1):
+                await asyncio.sleep(1.0)
+            assert live.add(order) is None, order
+        wanted = {o.id for o in orders} | {o.id for o in given}
+        while not (all(live.orders[i].state == "delivered" for i in wanted)
+                   and all(live._idle(d) for d in live.drones)):
+            assert not live.ended, live.ended
+            await asyncio.sleep(5.0)
+        out = live.ctx.flown.conflicts(slots)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        return out
+
+    assert run_virtual(fly(), None) == []
+    for order in given:
+        st = live.orders[order.id]
+        assert st.typed and st.state == "delivered" and st.touchdown_s is not None
+        assert st.touchdown_s >= st.order.ready_s  # ready when given: never before
+        assert any(ln.text.startswith(f"assigned {order.id}") for ln in live.events[st.drone])
