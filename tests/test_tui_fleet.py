@@ -36,8 +36,9 @@ from tests.fleet_checker import check
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = (170, 50)
-SPEEDUP = "20"  # fleet seconds per wall second, when the machine keeps up
+SPEEDUP = "60"  # fleet seconds per wall second, when the machine keeps up
 INF = float("inf")
+TYPED = ("aurora-place", "grosvenor-place")  # the order typed while the fleet flies
 
 
 def readme_gcs_fleet_command() -> list[str]:
@@ -146,7 +147,7 @@ def test_the_readme_fleet_example_flies_end_to_end_in_the_ground_station(
 
     async def run() -> None:
         async with app.run_test(size=SIZE) as pilot:
-            await until(pilot, all_delivered(app, order_ids), 90, "every order delivered")
+            await until(pilot, all_delivered(app, order_ids), 180, "every order delivered")
             s = snap_of(app)
             assert s is not None and not s.error
             # The fleet table: every drone, idle at the end, with its SoC.
@@ -169,15 +170,16 @@ def test_the_readme_fleet_example_flies_end_to_end_in_the_ground_station(
             assert s.conflicts == 0
             slots = {str(v): a["pad"].slots for v, a in app.graph.nodes(data=True)}
             assert all(n <= slots[p] for p, n in peak_landed(s.flown).items()), s.flown
-            # Every drone on the map with its label (the selected one as the drone arrow).
+            # Every drone on the map with its label and heading, the selected one (the
+            # first) as the drone arrow.
             view = app.query_one(MapView)
-            assert {m.label for m in view.fleet} == {d.id for d in setup.drones[1:]}
-            assert view.drone is not None
-            frame = "".join(seg.text for strip_ in view.frame() for seg in strip_)
-            assert all(d.id in frame for d in setup.drones[1:])
-            # The testbed is 3 m across: its scale reads in centimetres.
-            assert re.fullmatch(r"1 dot ≈ \d+(\.\d)? cm", str(view.border_subtitle)), \
-                view.border_subtitle
+            assert {m.label for m in view.fleet} == {d.id for d in setup.drones}
+            first = next(d for d in s.drones if d.id == setup.drones[0].id)
+            assert first.telemetry is not None and view.drone is not None
+            assert (view.drone.x, view.drone.y) == (first.telemetry.x, first.telemetry.y)
+            frame = "\n".join("".join(seg.text for seg in row) for row in view.frame())
+            assert all(d.id in frame for d in setup.drones), frame
+            assert re.fullmatch(r"1 dot ≈ \d+\.\d m", str(view.border_subtitle))
             # Every drone's events in the event log, prefixed by the drone.
             for d in setup.drones:
                 assert any(ln.startswith(f"{d.id}: delivered") or
@@ -195,7 +197,7 @@ def test_the_readme_fleet_example_flies_end_to_end_in_the_ground_station(
 
 def test_select_a_drone_and_type_orders_while_the_fleet_flies(data_dir: Path) -> None:
     # Real time at first, so that the order typed goes in while the plan is still being flown
-    # (its last touchdown is some 37 s in); then 40x to fly the rest.
+    # (its last touchdown is some 600 s in); then 80x to fly the rest.
     app = app_for([*readme_gcs_fleet_command(), "--speedup", "1"])
     setup = app.setup.fleet
     assert setup is not None
@@ -208,9 +210,9 @@ def test_select_a_drone_and_type_orders_while_the_fleet_flies(data_dir: Path) ->
             app.query_one("#side", TabbedContent).active = "tab-orders"
             await pilot.pause()
             note = app.query_one("#fleet-order-note", Static)
-            await enter_order(pilot, "C E 0.01")
+            await enter_order(pilot, f"{TYPED[0]} {TYPED[1]} 1.0")
             assert "n1" in str(note.render())
-            await enter_order(pilot, "C NOWHERE")
+            await enter_order(pilot, f"{TYPED[0]} NOWHERE")
             assert "rejected" in str(note.render())
             assert any("unknown node 'NOWHERE'" in ln for ln in app.event_log.lines_text)
             await until(pilot, lambda: any(ln.text.startswith("order n1 ")
@@ -219,10 +221,10 @@ def test_select_a_drone_and_type_orders_while_the_fleet_flies(data_dir: Path) ->
             s = snap_of(app)
             assert s is not None
             given = next(ln for ln in s.fleet_lines if ln.text.startswith("order n1 "))
-            assert given.text.startswith("order n1 C → E: to "), given
+            assert given.text.startswith(f"order n1 {TYPED[0]} → {TYPED[1]}: to "), given
             assert given.t < setup.plan.makespan_s  # the fleet was flying its plan then
-            app.set_speed(40.0)
-            await until(pilot, lambda: (snap_of(app) or s0).speedup == 40.0, 10, "40x")
+            app.set_speed(80.0)
+            await until(pilot, lambda: (snap_of(app) or s0).speedup == 80.0, 10, "80x")
             # Select the second drone: its telemetry, its events, its arrow on the map.
             app.query_one("#side", TabbedContent).active = "tab-fleet"
             table = app.query_one("#fleet-drones", DataTable)
@@ -238,15 +240,19 @@ def test_select_a_drone_and_type_orders_while_the_fleet_flies(data_dir: Path) ->
             await until(pilot, lambda: bool(log.lines), 10, "its events")
             assert f"at {setup.drones[1].start}" in "".join(
                 seg.text for ln in log.lines for seg in ln)
-            assert second not in {m.label for m in app.query_one(MapView).fleet}
+            view = app.query_one(MapView)
+            assert tel.telemetry is not None and view.drone is not None
+            await until(pilot, lambda: view.drone is not None and tel.telemetry is not None
+                        and (view.drone.x, view.drone.y) == (tel.telemetry.x, tel.telemetry.y),
+                        10, "its arrow on the map")
             ids = {o.id for o in setup.orders} | {"n1"}
-            await until(pilot, all_delivered(app, ids), 120, "n1 and the rest delivered")
+            await until(pilot, all_delivered(app, ids), 180, "n1 and the rest delivered")
             s = snap_of(app)
             assert s is not None
             n1 = next(o for o in s.orders if o.id == "n1")
             assert n1.typed and n1.drone in {d.id for d in setup.drones}
             assert any(ln.text.startswith("assigned n1") for ln in s.events[n1.drone])
-            assert any(ln.text == "delivered n1 at E" for ln in s.events[n1.drone])
+            assert any(ln.text == f"delivered n1 at {TYPED[1]}" for ln in s.events[n1.drone])
             assert s.conflicts == 0
             slots = {str(v): a["pad"].slots for v, a in app.graph.nodes(data=True)}
             assert all(n <= slots[p] for p, n in peak_landed(s.flown).items()), s.flown
@@ -276,6 +282,25 @@ def test_the_scale_label_reads_centimetres_below_a_metre() -> None:
     assert scale_label(0.25) == "1 dot ≈ 25 cm"
 
 
+def test_the_testbed_map_scale_reads_in_centimetres(data_dir: Path) -> None:
+    """The testbed is 3 m across: a dot is a centimetre or two, not "0.0 m"."""
+    import asyncio
+
+    app = app_for(["gcs", "--map", "testbed", "--vehicle", "sim"])
+
+    async def run() -> None:
+        async with app.run_test(size=SIZE) as pilot:
+            view = app.query_one(MapView)
+            await until(pilot, lambda: bool(view.border_subtitle), 10, "the scale label")
+            assert re.fullmatch(r"1 dot ≈ \d\.\d cm", str(view.border_subtitle)), \
+                view.border_subtitle
+            await pilot.press("m", "minus", "minus")  # zoomed out: still centimetres
+            assert re.fullmatch(r"1 dot ≈ \d+(\.\d)? cm", str(view.border_subtitle)), \
+                view.border_subtitle
+
+    asyncio.run(run())
+
+
 def test_gcs_fleet_bad_input_exits_2(tmp_path: Path, data_dir: Path,
                                      capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["gcs", "--map", "testbed", "--orders", "x.jsonl"]) == 2
@@ -289,10 +314,10 @@ def test_gcs_fleet_bad_input_exits_2(tmp_path: Path, data_dir: Path,
     bad.write_text(json.dumps({"drones": [{"id": "x", "start": "NOWHERE"}]}))
     assert main(["gcs", "--map", "testbed", "--fleet", str(bad)]) == 2
     assert "'start'" in capsys.readouterr().err
-    fleet = ROOT / "examples" / "testbed-fleet.json"
-    assert main(["gcs", "--map", "testbed", "--fleet", str(fleet), "--orders", "-"]) == 2
+    fleet = ROOT / "examples" / "sydney-fleet.json"
+    assert main(["gcs", "--fleet", str(fleet), "--orders", "-"]) == 2
     assert "--orders -" in capsys.readouterr().err
-    assert main(["gcs", "--map", "testbed", "--fleet", str(fleet), "--strategy", "nope"]) == 2
+    assert main(["gcs", "--fleet", str(fleet), "--strategy", "nope"]) == 2
     assert "nope" in capsys.readouterr().err
 
 

@@ -7,8 +7,8 @@ and the view reads its snapshots four times a second.
 
 - **Fleet**: the fleet table (drone, state, order, SoC, ETA, where) and the selected drone's
   events. Selecting a drone (cursor or click) shows it in the single-vehicle panels: the
-  telemetry panel, the battery gauge, its arrow and the leg it flies on the map. Every drone is
-  on the map with its label and heading.
+  telemetry panel, the battery gauge, its arrow (the drone's colour) and the leg it flies on
+  the map. Every drone is on the map as an arrow of its heading with its label.
 - **Orders**: the orders queue (order, from, to, drone, state, ETA) and a field for new orders,
   planned in while the fleet flies: ``SRC DST [KG]``, an order's JSON line, or ``load FILE``
   (JSON Lines, as ``--orders``).
@@ -171,8 +171,7 @@ class FleetPanel(Widget):
         view = app.query_one(MapView)
         view.fleet = tuple(FleetMark(d.id, d.telemetry.x, d.telemetry.y,
                                      d.telemetry.heading_deg)
-                           for d in snap.drones if d.telemetry is not None
-                           and d.id != self.selected)
+                           for d in snap.drones if d.telemetry is not None)
         self._log_lines(snap)
         self._show_selected(snap)
         if snap.error:

@@ -269,12 +269,14 @@ class MapView(Widget, can_focus=True):
         self._mark(overlays, self.busy, BUSY_GLYPH, FG_BUSY)  # over a stop: the conflict shows
         self._mark(overlays, [self.source] if self.source else [], SOURCE_GLYPH, FG_SOURCE)
         self._mark(overlays, [self.destination] if self.destination else [], DEST_GLYPH, FG_DEST)
-        for mark in self.fleet:
-            at = view.cell_of(mark.x, mark.y)
+        cells = [(view.cell_of(m.x, m.y), m) for m in self.fleet]
+        for at, mark in cells:  # labels over the pads' marks, arrows over the labels
+            if at is not None:
+                for k, ch in enumerate(mark.label[:8], start=1):
+                    overlays[(at[0] + k, at[1])] = (ch, FG_FLEET)
+        for at, mark in cells:
             if at is not None:
                 overlays[at] = (heading_arrow(mark.heading_deg), FG_FLEET)
-                for k, ch in enumerate(mark.label[:8], start=1):
-                    overlays.setdefault((at[0] + k, at[1]), (ch, FG_FLEET))
         if self.drone is not None:
             cell = view.cell_of(self.drone.x, self.drone.y)
             if cell is not None:
