@@ -276,9 +276,9 @@ class FleetSession:
         for pad, did, t0, t1 in flown:
             out.setdefault(pad, []).append(Booking(did, t0, t1, True))
         for e in ctx.book.book.entries():
-            if e.t1 > now and e.t0 > now - 1e-6:
+            if e.t1 > now:  # ahead of now: from now on
                 out.setdefault(e.pad, []).append(
-                    Booking(e.drone, e.t0, None if e.t1 >= FOREVER else e.t1, False))
+                    Booking(e.drone, max(e.t0, now), None if e.t1 >= FOREVER else e.t1, False))
         starts = {(d.start, d.id): d.ready_s for d in self.setup.drones}
 
         def start_stay(pad: str, b: Booking) -> bool:

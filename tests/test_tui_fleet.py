@@ -274,6 +274,10 @@ def test_a_strip_shows_landed_booked_and_now() -> None:
     s = strip(bs, 1, 40.0, 8, now=15.0)
     assert s[0:2] == LANDED * 2 and s[3] == "│" and s[4:6] == BOOKED * 2
     assert s[6:] == "··"
+    # A drone landed as flown and still there: landed until now, then booked for good.
+    here = [Booking("d3", 5.0, None, True), Booking("d3", 15.0, None, False)]
+    s = strip(here, 1, 40.0, 8, now=15.0)
+    assert s == "·" + LANDED * 2 + "│" + BOOKED * 4
 
 
 def test_the_scale_label_reads_centimetres_below_a_metre() -> None:

@@ -41,6 +41,7 @@ from gcs.tui.telemetry import TelemetryPanel
 from planners.fleet_model import FleetError, Order, parse_orders, read_lines
 
 REFRESH_S = 0.25
+LEG_CHARS = 26  # what the telemetry panel's leg row holds
 DRONE_COLS = ("drone", "state", "order", "SoC", "ETA", "where")
 ORDER_COLS = ("order", "from", "to", "drone", "state", "ETA")
 STATE_STYLE = {"delivered": "green", "rejected": "red", "failed": "bold red",
@@ -199,7 +200,8 @@ class FleetPanel(Widget):
         panel.link_state = "connected"
         panel.speedup = app.speedup
         panel.telemetry = row.telemetry
-        panel.leg = f"{row.state} {row.where}" + (f" ({row.order})" if row.order else "")
+        leg = f"{row.order + ' ' if row.order else ''}{row.where}"
+        panel.leg = leg if len(leg) <= LEG_CHARS else leg[:LEG_CHARS - 1] + "…"
         panel.eta_s = row.eta_s
         view = app.query_one(MapView)
         if row.telemetry is not None:
@@ -289,5 +291,5 @@ def _upsert(table: DataTable[Any], key: str, cells: tuple[Any, ...],
         return
     for col, value in zip(cols, cells, strict=True):
         if str(table.get_cell(key, col)) != str(value):
-            table.update_cell(key, col, value)
+            table.update_cell(key, col, value, update_width=True)
 

@@ -32,8 +32,7 @@ def strip(bookings: Sequence[Booking], slots: int, t_end: float, width: int,
     now_cell = min(int(now / dt), width - 1) if dt > 0 else -1
     for k in range(width):
         a, b = k * dt, (k + 1) * dt
-        here = [x for x in bookings
-                if x.t0 < b and (x.t1 is None or x.t1 > a or (x.t1 == x.t0 and a <= x.t0))]
+        here = [x for x in bookings if _meets(x, a, b, now)]
         if k == now_cell:
             cells.append(NOW)
         elif not here:
@@ -45,25 +44,45 @@ def strip(bookings: Sequence[Booking], slots: int, t_end: float, width: int,
     return "".join(cells)
 
 
-def strips_text(snap: FleetSnapshot, width: int = 40) -> Text:
-    """Every busy pad's strip with its name and the drones on it."""
+def _meets(x: Booking, a: float, b: float, now: float) -> bool:
+    """Whether booking ``x`` has a drone on the pad during [a, b) (an instant: at it)."""
+    end = _until(x, now)
+    if end <= x.t0:
+        return a <= x.t0 < b
+    return x.t0 < b and end > a
+
+
+def _until(b: Booking, now: float) -> float:
+    """Where a booking ends on the strip: a drone landed as flown and still there, now."""
+    if b.t1 is not None:
+        return b.t1
+    return now if b.flown else float("inf")
+
+
+def strips_text(snap: FleetSnapshot, columns: int = 72) -> Text:
+    """Every busy pad's strip with its name and the drones on it, in ``columns`` cells."""
     out = Text()
     if not snap.pads:
         out.append("no pad used yet", style="dim")
         return out
     t_end = timeline_end(snap)
     name_w = max(len(p) for p in snap.pads)
-    out.append(f"{'':{name_w}}  0 s{'':{max(width - 12, 1)}}{t_end:7.0f} s\n", style="dim")
+    tails = {pad: _tail(bs, snap.slots.get(pad, 1)) for pad, bs in snap.pads.items()}
+    width = max(columns - name_w - 2 - max(len(t) for t in tails.values()), 10)
+    out.append(f"{'':{name_w}} 0 s{'':{max(width - 10, 1)}}{t_end:7.0f} s\n", style="dim")
     for pad, bs in snap.pads.items():
-        slots = snap.slots.get(pad, 1)
-        drones = sorted({b.drone for b in bs})
         out.append(f"{pad:>{name_w}} ", style="bold")
-        out.append(strip(bs, slots, t_end, width, snap.t), style="cyan")
-        out.append(f" {slots} slot{'s' if slots > 1 else ''}: {', '.join(drones)}\n",
-                   style="dim")
+        out.append(strip(bs, snap.slots.get(pad, 1), t_end, width, snap.t), style="cyan")
+        out.append(f"{tails[pad]}\n", style="dim")
     out.append(f"{LANDED} landed  {BOOKED} booked  {FULL} full  {NOW} now "
                f"({snap.t:.0f} s)", style="dim")
     return out
+
+
+def _tail(bookings: Sequence[Booking], slots: int) -> str:
+    """The drones on a pad (and its slots, when more than one)."""
+    names = ",".join(sorted({b.drone for b in bookings}))
+    return f" {names}" + (f" ({slots} slots)" if slots > 1 else "")
 
 
 class OccupancyStrips(Static):
@@ -73,8 +92,7 @@ class OccupancyStrips(Static):
 
     def show(self, snap: FleetSnapshot) -> None:
         """Show ``snap``'s strips (no redraw when they read as before)."""
-        width = max(self.size.width - 30, 20) if self.size.width else 40
-        text = strips_text(snap, width)
+        text = strips_text(snap, self.size.width - 1 if self.size.width else 72)
         if text.plain != self._shown:
             self._shown = text.plain
             self.update(text)
