@@ -183,6 +183,8 @@ class FleetSession:
             self._started.set()
             with contextlib.suppress(asyncio.CancelledError):
                 loop.run_until_complete(self._task)
+            if log is not None and self._task.cancelled():
+                log.write(self._summary())
         except Exception as exc:  # shown in the interface, not lost in a thread
             self._error = f"{type(exc).__name__}: {exc}"
         finally:
@@ -198,6 +200,22 @@ class FleetSession:
             if log is not None:
                 log.close()
             loop.close()
+
+    def _summary(self) -> dict[str, Any]:
+        """The fleet log's last record when the ground station ends the run: every order's
+        state and the reservation conflicts as flown (``fly_fleet`` writes its own summary
+        only when every drone has ended)."""
+        ctx = self.live.ctx
+        states = {oid: o.state for oid, o in self.live.orders.items()}
+        conflicts = ctx.flown.conflicts(self.slots) if ctx is not None else []
+        return {"kind": "summary", "ended": "the ground station closed",
+                "t": round(ctx.now(), 3) if ctx is not None else 0.0,
+                "orders": len(states),
+                "delivered": sum(v == "delivered" for v in states.values()),
+                "undelivered": sorted(k for k, v in states.items()
+                                      if v not in ("delivered", "rejected")),
+                "rejected": sorted(k for k, v in states.items() if v == "rejected"),
+                "conflicts": len(conflicts), "conflict_list": conflicts[:20]}
 
     def _capture(self) -> None:
         """Build a snapshot of the fleet now (on its loop) and hand it over."""

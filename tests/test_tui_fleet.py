@@ -193,6 +193,9 @@ def test_the_readme_fleet_example_flies_end_to_end_in_the_ground_station(
     assert len(logs) == 1
     recs = [json.loads(x) for x in logs[0].read_text().splitlines()]
     assert {r["order"] for r in recs if r["kind"] == "assignment" and r["order"]} == order_ids
+    end = recs[-1]  # written when the ground station closed
+    assert end["kind"] == "summary" and end["delivered"] == len(order_ids)
+    assert end["undelivered"] == [] and end["conflicts"] == 0
 
 
 def test_select_a_drone_and_type_orders_while_the_fleet_flies(data_dir: Path) -> None:
