@@ -161,9 +161,13 @@ def test_the_readme_fleet_example_flies_end_to_end_in_the_ground_station(
             assert set(column(orders, "order")) == order_ids
             assert set(column(orders, "state")) == {"delivered"}
             assert all(c != "-" for c in column(orders, "ETA"))
-            # Pad strips: a pad a drone delivered to shows its landing.
-            pads = str(app.query_one("#fleet-pads", Static).render())
+            # Pad strips (drawn when their tab shows): a pad a drone delivered to shows
+            # its landing.
+            app.query_one("#side", TabbedContent).active = "tab-pads"
+            strips = app.query_one("#fleet-pads", Static)
             dest = json.loads(order_lines[0])["destination"]
+            await until(pilot, lambda: f"{dest} " in str(strips.render()), 10, "the strips")
+            pads = str(strips.render())
             row = next(ln for ln in pads.splitlines() if ln.strip().startswith(f"{dest} "))
             assert LANDED in row, pads
             # As flown: no pad ever held more drones than its slots.

@@ -8,6 +8,7 @@ function of the snapshot (``strip``), so it is tested without a terminal.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from rich.text import Text
@@ -27,29 +28,32 @@ def timeline_end(snap: FleetSnapshot) -> float:
 def strip(bookings: Sequence[Booking], slots: int, t_end: float, width: int,
           now: float) -> str:
     """One pad's strip over [0, ``t_end``) in ``width`` cells (see the module docstring)."""
-    dt = t_end / max(width, 1)
-    cells: list[str] = []
-    now_cell = min(int(now / dt), width - 1) if dt > 0 else -1
+    width = max(width, 1)
+    dt = t_end / width if t_end > 0 else 1.0
+    drones: list[set[str]] = [set() for _ in range(width)]
+    flown = [False] * width
+    for x in bookings:  # the cells each booking meets: [t0, end), or t0's for an instant
+        end = _until(x, now)
+        k0 = min(max(int(x.t0 / dt), 0), width)
+        if end <= x.t0:
+            k1 = k0 + 1
+        else:
+            k1 = width if math.isinf(end) else min(max(math.ceil(end / dt), k0 + 1), width)
+        for k in range(k0, min(k1, width)):
+            drones[k].add(x.drone)
+            flown[k] = flown[k] or x.flown
+    now_cell = min(int(now / dt), width - 1)
+    cells = []
     for k in range(width):
-        a, b = k * dt, (k + 1) * dt
-        here = [x for x in bookings if _meets(x, a, b, now)]
         if k == now_cell:
             cells.append(NOW)
-        elif not here:
+        elif not drones[k]:
             cells.append(FREE)
-        elif len({x.drone for x in here}) >= slots and slots > 1:
+        elif slots > 1 and len(drones[k]) >= slots:
             cells.append(FULL)
         else:
-            cells.append(LANDED if any(x.flown for x in here) else BOOKED)
+            cells.append(LANDED if flown[k] else BOOKED)
     return "".join(cells)
-
-
-def _meets(x: Booking, a: float, b: float, now: float) -> bool:
-    """Whether booking ``x`` has a drone on the pad during [a, b) (an instant: at it)."""
-    end = _until(x, now)
-    if end <= x.t0:
-        return a <= x.t0 < b
-    return x.t0 < b and end > a
 
 
 def _until(b: Booking, now: float) -> float:
@@ -89,10 +93,21 @@ class OccupancyStrips(Static):
     """The per-pad occupancy strips of the fleet view."""
 
     _shown = ""
+    _snap: FleetSnapshot | None = None
 
     def show(self, snap: FleetSnapshot) -> None:
-        """Show ``snap``'s strips (no redraw when they read as before)."""
-        text = strips_text(snap, self.size.width - 1 if self.size.width else 72)
-        if text.plain != self._shown:
+        """Show ``snap``'s strips, when they are on screen (else when they come on)."""
+        self._snap = snap
+        if self.is_on_screen:
+            self._draw()
+
+    def on_show(self) -> None:
+        self._draw()
+
+    def _draw(self) -> None:
+        if self._snap is None:
+            return
+        text = strips_text(self._snap, self.size.width - 1 if self.size.width else 72)
+        if text.plain != self._shown:  # no redraw when they read as before
             self._shown = text.plain
             self.update(text)
