@@ -202,7 +202,8 @@ def test_the_readme_fleet_example_flies_end_to_end_in_the_ground_station(
     assert end["undelivered"] == [] and end["conflicts"] == 0
 
 
-def test_select_a_drone_and_type_orders_while_the_fleet_flies(data_dir: Path) -> None:
+def test_select_a_drone_and_type_orders_while_the_fleet_flies(data_dir: Path,
+                                                               tmp_path: Path) -> None:
     # Real time at first, so that the order typed goes in while the plan is still being flown
     # (its last touchdown is some 600 s in); then 80x to fly the rest.
     app = app_for([*readme_gcs_fleet_command(), "--speedup", "1"])
@@ -221,6 +222,12 @@ def test_select_a_drone_and_type_orders_while_the_fleet_flies(data_dir: Path) ->
             assert "n1" in str(note.render())
             await enter_order(pilot, f"{TYPED[0]} NOWHERE")
             assert "rejected" in str(note.render())
+            more = tmp_path / "more.jsonl"  # loaded from a file: one good line, one bad
+            more.write_text(json.dumps({"id": "l1", "source": "crown-sydney",
+                                        "destination": "gateway", "payload_kg": 0.5})
+                            + "\nnot json\n")
+            await enter_order(pilot, f"load {more}")
+            assert str(note.render()) == "handed to the fleet: l1; 1 line(s) rejected"
             assert any("unknown node 'NOWHERE'" in ln for ln in app.event_log.lines_text)
             await until(pilot, lambda: any(ln.text.startswith("order n1 ")
                                            for ln in (snap_of(app) or s0).fleet_lines),
@@ -252,7 +259,7 @@ def test_select_a_drone_and_type_orders_while_the_fleet_flies(data_dir: Path) ->
             await until(pilot, lambda: view.drone is not None and tel.telemetry is not None
                         and (view.drone.x, view.drone.y) == (tel.telemetry.x, tel.telemetry.y),
                         10, "its arrow on the map")
-            ids = {o.id for o in setup.orders} | {"n1"}
+            ids = {o.id for o in setup.orders} | {"n1", "l1"}
             await until(pilot, all_delivered(app, ids), 180, "n1 and the rest delivered")
             s = snap_of(app)
             assert s is not None
