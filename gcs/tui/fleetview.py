@@ -110,6 +110,7 @@ class FleetPanel(Widget):
         self._fleet_lines = 0
         self._panel_lines = 0  # the selected drone's events shown in the panel
         self._seq = 0  # typed orders so far
+        self._sampled = -1.0  # vehicle time of the selected drone's last SoC sample
 
     def compose(self) -> ComposeResult:
         table: DataTable[Any] = DataTable(id="fleet-drones", cursor_type="row")
@@ -205,7 +206,11 @@ class FleetPanel(Widget):
         panel.eta_s = row.eta_s
         view = app.query_one(MapView)
         if row.telemetry is not None:
-            app.query_one(BatteryGauge).soc = row.telemetry.soc
+            battery = app.query_one(BatteryGauge)
+            battery.soc = row.telemetry.soc
+            if row.telemetry.armed and row.telemetry.time_s > self._sampled:  # its SoC trace
+                self._sampled = row.telemetry.time_s
+                battery.record(row.telemetry.soc)
             view.drone = Drone(row.telemetry.x, row.telemetry.y, row.telemetry.heading_deg)
         view.path, view.stops = row.path, row.stops
         log = self.query_one("#fleet-events", RichLog)
@@ -223,6 +228,7 @@ class FleetPanel(Widget):
             return
         self.selected = did
         self._panel_lines = 0
+        self._sampled = -1.0
         app: Any = self.app
         with contextlib.suppress(NoMatches):
             self.query_one("#fleet-events", RichLog).clear()
