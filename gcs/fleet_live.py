@@ -112,8 +112,8 @@ class LiveBook:
         much as the touchdown is late (a stop it was not booked for is booked from ``t``)."""
         b = self.drones[did]
         e = next((x for x in b.stops[k] if x.pad == node and x in self.book.on(node)), None)
-        if e is None:
-            e = self.book.add(node, did, t, t)
+        if e is None:  # booked until it lifts off again (``lifted``): how long is not known
+            e = self.book.add(node, did, t, FOREVER)
             b.stops[k].append(e)
             self._record("booked", did, f"landed on {node} off the plan", [e])
             return self.clashes([e], did)
@@ -124,6 +124,14 @@ class LiveBook:
         self.book.version += 1
         self._record("moved", did, f"touched down on stop {node} {late:+.1f} s late", [e])
         return self.clashes([e], did)
+
+    def lifted(self, did: str, k: int, node: str, t: float) -> None:
+        """Drone ``did`` left ``node``, where it had landed off the plan of leg ``k``: that
+        open booking ends at ``t``."""
+        for e in self.drones[did].stops[k]:
+            if e.pad == node and e.t1 >= FOREVER and e in self.book.on(node):
+                self.book.cut(e, max(t, e.t0))
+                self._record("moved", did, f"lifted off {node}", [e])
 
     def stays_until(self, did: str, k: int, t1: float, why: str) -> list[str]:
         """Drone ``did`` stays where it stands (before leg ``k``) at least until ``t1``."""
@@ -149,6 +157,23 @@ class LiveBook:
             e = self.book.add(node, did, t, FOREVER)
             b.stays[k + 1:] = [e]
             self._record("booked", did, why, [e])
+
+    def extend(self, did: str, legs: Sequence[Leg], why: str) -> list[str]:
+        """More legs at the end of ``did``'s schedule (an order given while the fleet flies):
+        its last stay ends at the first one's lift-off, each leg's stops and touchdown stay
+        are booked, the last stay for good. The drones whose bookings now clash are returned."""
+        b = self.drones[did]
+        tail = b.stays[-1]
+        self.book.cut(tail, max(legs[0].depart_s, tail.t0))
+        added = [tail]
+        for j, leg in enumerate(legs):
+            b.stops.append([self.book.add(s.node, did, s.arrive_s, s.depart_s)
+                            for s in leg.plan.stops])
+            nxt = legs[j + 1].depart_s if j + 1 < len(legs) else FOREVER
+            b.stays.append(self.book.add(leg.destination, did, leg.touchdown_s, nxt))
+            added += [*b.stops[-1], b.stays[-1]]
+        self._record("booked", did, why, added)
+        return self.clashes(added, did)
 
     # -- questions -------------------------------------------------------------------------
     def fits(self, did: str, landings: Sequence[tuple[str, float, float]]) -> bool:
@@ -236,6 +261,10 @@ class Flown:
         got = self._open.pop(drone, None)
         if got is not None:
             self.intervals.append(Landed(got[0], drone, got[1], t))
+
+    def landed_now(self) -> list[Landed]:
+        """The drones landed now, each from its touchdown (t1 None), by drone."""
+        return [Landed(pad, drone, t, None) for drone, (pad, t) in sorted(self._open.items())]
 
     def close(self) -> None:
         """End of the run: every drone still landed stays (an open interval)."""
