@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from planners.energy import DroneProfile, charge_time
+from planners.exact_bound import HopCosts, hop_potential, root_floor, via_floor
 from planners.exact_rules import breakpoints, charge_times, covers, undominated
 from planners.plan import Infeasible, Request
 from planners.search import INF, NetworkIndex
@@ -59,9 +60,13 @@ def lower_bound(idx: NetworkIndex, p: DroneProfile, req: Request, src: int, dst:
 class LabelSearch:
     """The searches on one network index and profile; keeps the charge curves per pad rate."""
 
-    def __init__(self, idx: NetworkIndex, profile: DroneProfile) -> None:
+    def __init__(self, idx: NetworkIndex, profile: DroneProfile, *, hops: bool = True,
+                 max_pairs: int = 200_000) -> None:
         self.idx = idx
         self.profile = profile
+        self.hops = hops  # use the reverse search over landings (planners.exact_bound)
+        self.max_pairs = max_pairs  # ... unless its hop pairs would exceed this
+        self.hops_only = False
         self._curves: dict[float, tuple[list[float], list[float]]] = {}
 
     def run(
@@ -90,6 +95,21 @@ class LabelSearch:
         stop_ok[dst] = False
         rates = idx.rate[stop_ok & idx.charger]
         max_rate = float(rates.max()) if len(rates) else 0.0
+        # The reverse search over landings (planners.exact_bound): a second admissible bound,
+        # exact up to hop lengths on plans that land at the reserve, and fewer stops to try.
+        costs = HopCosts(p, per_m, max_rate) if max_rate > 0 else None
+        pot: np.ndarray | None = None
+        if self.hops and costs is not None and math.isfinite(bound):
+            near = via_floor(costs, depart=req.depart_s, soc0=req.soc, to_dst=dxyz,
+                             from_src=np.linalg.norm(idx.xyz - idx.xyz[src], axis=1))
+            stops = stop_ok & (near < bound)
+            pot = hop_potential(idx.xyz, costs, dst=dst, to_dst=dxyz, from_src=None,
+                                stops=stops, max_pairs=self.max_pairs)
+            if pot is not None:
+                stop_ok = stops
+                if root_floor(idx.xyz, costs, pot, src=src, dst=dst, to_dst=dxyz, soc0=req.soc,
+                              depart=req.depart_s) >= bound:
+                    return INF, None, []  # no plan beats the bound: nothing to search
 
         inv_rate = 1.0 / max_rate if max_rate > 0 else INF
         inv_cv = inv_rate / p.cv_slow
@@ -112,6 +132,9 @@ class LabelSearch:
 
         def hv(nodes: np.ndarray, soc: np.ndarray) -> np.ndarray:
             soc = np.asarray(soc)
+            if pot is not None and costs is not None and self.hops_only:
+                # The hop bound alone (with the flight left, for SoC it over-credits).
+                return np.maximum(flight_left[nodes], pot[nodes] - costs.credit(soc))
             f_n, m_n = fly[nodes], more[nodes]
             cc_here = np.maximum(knee - soc, 0.0)
             with np.errstate(invalid="ignore", divide="ignore"):
@@ -123,7 +146,10 @@ class LabelSearch:
                 cc = np.minimum(need, cc_here + ks * cc_stop)
                 t = ks * p.stop_s + cc * inv_rate + (need - cc) * inv_cv
                 out = flight_left[nodes] + np.where(need > 0, t, ks * p.stop_s).min(axis=0)
-            return np.where(np.isnan(out), INF, out)  # 0 x inf: no charger anywhere
+            out = np.where(np.isnan(out), INF, out)  # 0 x inf: no charger anywhere
+            if pot is not None and costs is not None:
+                out = np.maximum(out, pot[nodes] - costs.credit(soc))
+            return out
 
         def alive(arr: np.ndarray, hval: np.ndarray) -> np.ndarray:
             """Which of these labels may still beat the best found and the bound."""

@@ -1,0 +1,153 @@
+"""The reverse search over landings (planners.exact_bound): admissible against true optima on
+seeded random networks, tighter than the distance bound where stops must leave the straight
+line, and ``exact``'s plans unchanged by it on a seeded set of city requests."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from maps.model import Pad
+from maps.network import build_network
+from maps.synth import synth_city
+from planners.energy import charge_time
+from planners.exact import ExactPlanner
+from planners.exact_bound import HopCosts, hop_potential, root_floor, via_floor
+from planners.exact_rules import trip_floor
+from planners.matrix import DRONES, Cell, cell_requests
+from planners.plan import Plan, Request
+from planners.search import network_index
+from tests.helpers_graphs import PROFILE, Node, network, random_network
+
+
+def potential(g: nx.Graph, req: Request) -> tuple[np.ndarray, HopCosts, np.ndarray]:
+    """H over every rooftop (no bound: every node may be a landing), its costs and the
+    network distances to the destination."""
+    idx = network_index(g, PROFILE)
+    dst = idx.index[req.destination]
+    per_m = idx.drain(req.payload_kg) / PROFILE.speed_mps
+    costs = HopCosts(PROFILE, per_m, idx.max_rate)
+    to_dst = idx.distances_from(dst)
+    stops = np.ones(len(idx.ids), dtype=bool)
+    stops[dst] = False
+    pot = hop_potential(idx.xyz, costs, dst=dst, to_dst=to_dst, from_src=None, stops=stops,
+                        max_pairs=10**7)
+    assert pot is not None
+    return pot, costs, to_dst
+
+
+def true_left(g: nx.Graph, node: str, dst: str, soc: float, payload: float) -> float:
+    """The least time from a touchdown at ``node`` with ``soc`` to ``dst``, no busy windows:
+    charge there to a level on a fine grid (or not), then the exact optimum lifting off."""
+    pad = g.nodes[node]["pad"]
+    rate = PROFILE.charge_per_s if pad.charge_per_s is None else pad.charge_per_s
+    levels = [soc] + ([x / 50 for x in range(51) if x / 50 > soc] if pad.charger else [])
+    planner = ExactPlanner(g, PROFILE, hops=False)
+    best = math.inf
+    for lev in levels:
+        out = planner.plan(Request(node, dst, payload_kg=payload, soc=lev))
+        if isinstance(out, Plan):
+            best = min(best, charge_time(PROFILE, soc, lev, rate) + out.arrive_s)
+    return best
+
+
+def test_hop_bound_never_exceeds_the_true_time_left() -> None:
+    checked = 0
+    for seed in range(4):
+        g = random_network(seed, 6, side_m=2000.0, busy_p=0.0)
+        ids = list(g.nodes)
+        dst = ids[-1]
+        payload = [0.0, 0.3][seed % 2]
+        pot, costs, _ = potential(g, Request(ids[0], dst, payload_kg=payload))
+        idx = network_index(g, PROFILE)
+        for node in ids[:-1]:
+            for soc in (0.15, 0.6):
+                truth = true_left(g, node, dst, soc, payload)
+                bound = float(pot[idx.index[node]] - costs.credit(soc))
+                if math.isfinite(truth):
+                    assert bound <= truth + 1e-6, (seed, node, soc, bound, truth)
+                    checked += 1
+                # Energy-infeasible pruning: H is infinite only where nothing reaches the goal.
+                if not math.isfinite(bound):
+                    assert not math.isfinite(truth)
+    assert checked >= 12
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_root_floor_is_below_the_optimum_and_busy_windows_only_add(seed: int) -> None:
+    g = random_network(100 + seed, 7, side_m=2400.0, busy_p=0.4)
+    ids = list(g.nodes)
+    idx = network_index(g, PROFILE)
+    for k, soc in enumerate((1.0, 0.6)):
+        req = Request(ids[k], ids[-1], soc=soc, depart_s=20.0)
+        pot, costs, to_dst = potential(g, req)
+        floor = root_floor(idx.xyz, costs, pot, src=idx.index[req.source],
+                           dst=idx.index[req.destination], to_dst=to_dst, soc0=soc,
+                           depart=req.depart_s)
+        out = ExactPlanner(g, PROFILE, hops=False).plan(req)
+        if isinstance(out, Plan):
+            assert floor <= out.arrive_s + 1e-6
+        near = via_floor(costs, depart=req.depart_s, soc0=soc, to_dst=to_dst,
+                         from_src=idx.distances_from(idx.index[req.source]))
+        if isinstance(out, Plan):
+            for stop in out.stops:
+                assert near[idx.index[stop.node]] <= out.arrive_s + 1e-6
+
+
+def test_hop_bound_is_exact_on_a_plan_that_lands_at_the_reserve_off_the_line() -> None:
+    # A to C is 1,600 m: too far for one battery, and the only pad between, B, lies off the
+    # line. The distance bound flies the 1,600 m; the hop bound flies A-B-C, as the plan does.
+    nodes = {"A": (0.0, 0.0, 0.0), "B": (800.0, 300.0, 0.0), "C": (1600.0, 0.0, 0.0)}
+    g = network(nodes)
+    hop = math.dist((0, 0), (800, 300))
+    soc = PROFILE.reserve + PROFILE.stop_soc + hop / 1000.0  # lands at B with the reserve
+    req = Request("A", "C", soc=soc)
+    pot, costs, to_dst = potential(g, req)
+    idx = network_index(g, PROFILE)
+    floor = root_floor(idx.xyz, costs, pot, src=0, dst=2, to_dst=to_dst, soc0=soc, depart=0.0)
+    out = ExactPlanner(g, PROFILE, hops=False).plan(req)
+    assert isinstance(out, Plan) and [s.node for s in out.stops] == ["B"]
+    assert floor == pytest.approx(out.arrive_s, abs=1e-6)
+    old = trip_floor(PROFILE, req, 1600.0, PROFILE.drain_per_s, PROFILE.charge_per_s)
+    assert old < floor - 10.0
+
+
+def test_hop_bound_prunes_what_no_battery_can_leave() -> None:
+    # D hangs 950 m off the rest: no battery flies that hop, so no SoC at D reaches C.
+    nodes: dict[str, Node] = {"A": (0.0, 0.0, 0.0), "B": (600.0, 0.0, 0.0),
+                              "C": (1200.0, 0.0, 0.0), "D": (600.0, 950.0, 0.0, Pad())}
+    g = network(nodes)
+    pot, _, _ = potential(g, Request("A", "C"))
+    idx = network_index(g, PROFILE)
+    assert math.isinf(pot[idx.index["D"]])
+    assert math.isfinite(pot[idx.index["A"]]) and math.isfinite(pot[idx.index["B"]])
+
+
+@pytest.fixture(scope="module")
+def city() -> nx.Graph:
+    c = synth_city(250, seed=3)
+    return build_network(c, width_m=2.0, max_range_m=c.max_range_m)
+
+
+@pytest.mark.parametrize(("drone", "busy"), [("slow-charge", 0.3), ("slow-charge", 0.0),
+                                             ("heavy-lift", 0.3), ("fast-charge", 0.1)])
+def test_plans_unchanged_on_seeded_city_requests(city: nx.Graph, drone: str, busy: float
+                                                 ) -> None:
+    profile, payload = DRONES[drone]
+    cell = Cell(city="synth-250", graph=city, profile=profile, busy_fraction=busy,
+                max_payload_kg=payload, requests=75, seed=11)
+    g, reqs = cell_requests(replace(cell, soc_low=0.3))
+    new = ExactPlanner(g, profile)
+    old = ExactPlanner(g, profile, hops=False)
+    planned = 0
+    for r in reqs:
+        a, b = new.plan(r), old.plan(r)
+        assert type(a) is type(b), (r, a, b)
+        if isinstance(a, Plan) and isinstance(b, Plan):
+            assert a.arrive_s == pytest.approx(b.arrive_s, abs=1e-6), r
+            planned += 1
+    assert planned > len(reqs) // 2
