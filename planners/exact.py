@@ -122,7 +122,8 @@ class ExactPlanner:
     are the trial bounds' margins over the trip's floor; ``weight`` is the weighted A*'s
     inflation (at most 1: no weighted pass); ``subnetwork`` is the largest share of the
     rooftops a bound may leave for the search to use a subnetwork's tables (0: always the full
-    ones); ``hops`` adds the reverse search over landings (planners.exact_bound) to the bound.
+    ones); ``hops`` adds the reverse search over landings (planners.exact_bound) to the bound
+    on trips that need more than ``hop_landings`` landings (below, it costs more than it saves).
     None of them changes the answer, only how fast it comes.
     """
 
@@ -131,7 +132,7 @@ class ExactPlanner:
     def __init__(
         self, graph: Any, profile: DroneProfile, *, max_labels: int = 2_000_000,
         upper_bound: bool = True, weight: float = 1.5, subnetwork: float = 0.5,
-        trials: tuple[float, ...] = (0.08, 0.2), hops: bool = True,
+        trials: tuple[float, ...] = (0.08, 0.2), hops: bool = True, hop_landings: float = 3.0,
     ) -> None:
         self.idx: NetworkIndex = network_index(graph, profile)
         self.profile = profile
@@ -141,7 +142,7 @@ class ExactPlanner:
         self.subnetwork = subnetwork
         self.trials = trials
         self._paper = PaperPlanner(graph, profile)
-        self._labels = LabelSearch(self.idx, profile, hops=hops)
+        self._labels = LabelSearch(self.idx, profile, hops=hops, min_landings=hop_landings)
 
     def plan(self, request: Request) -> PlanResult:
         """The earliest-arrival plan for ``request``, or why there is none."""

@@ -61,12 +61,12 @@ class LabelSearch:
     """The searches on one network index and profile; keeps the charge curves per pad rate."""
 
     def __init__(self, idx: NetworkIndex, profile: DroneProfile, *, hops: bool = True,
-                 max_pairs: int = 200_000) -> None:
+                 max_pairs: int = 150_000, min_landings: float = 3.0) -> None:
         self.idx = idx
         self.profile = profile
         self.hops = hops  # use the reverse search over landings (planners.exact_bound)
         self.max_pairs = max_pairs  # ... unless its hop pairs would exceed this
-        self.hops_only = False
+        self.min_landings = min_landings  # ... or the trip needs no more landings than this
         self._curves: dict[float, tuple[list[float], list[float]]] = {}
 
     def run(
@@ -99,7 +99,13 @@ class LabelSearch:
         # exact up to hop lengths on plans that land at the reserve, and fewer stops to try.
         costs = HopCosts(p, per_m, max_rate) if max_rate > 0 else None
         pot: np.ndarray | None = None
-        if self.hops and costs is not None and math.isfinite(bound):
+        # Only on trips of many landings: there the distance bound is loosest and the search
+        # longest, while the hop pairs cost about a microsecond each.
+        usable_src = 1.0 - reserve - p.stop_soc
+        short = float(dxyz[src]) * per_m + reserve - req.soc
+        landings = short / usable_src if usable_src > 0 else INF
+        if (self.hops and costs is not None and math.isfinite(bound)
+                and landings > self.min_landings):
             near = via_floor(costs, depart=req.depart_s, soc0=req.soc, to_dst=dxyz,
                              from_src=np.linalg.norm(idx.xyz - idx.xyz[src], axis=1))
             stops = stop_ok & (near < bound)
@@ -132,9 +138,6 @@ class LabelSearch:
 
         def hv(nodes: np.ndarray, soc: np.ndarray) -> np.ndarray:
             soc = np.asarray(soc)
-            if pot is not None and costs is not None and self.hops_only:
-                # The hop bound alone (with the flight left, for SoC it over-credits).
-                return np.maximum(flight_left[nodes], pot[nodes] - costs.credit(soc))
             f_n, m_n = fly[nodes], more[nodes]
             cc_here = np.maximum(knee - soc, 0.0)
             with np.errstate(invalid="ignore", divide="ignore"):

@@ -151,3 +151,22 @@ def test_plans_unchanged_on_seeded_city_requests(city: nx.Graph, drone: str, bus
             assert a.arrive_s == pytest.approx(b.arrive_s, abs=1e-6), r
             planned += 1
     assert planned > len(reqs) // 2
+
+
+@pytest.mark.parametrize("chunk", range(4))
+def test_searches_with_the_hop_bound_on_every_trip_keep_the_optimum(chunk: int) -> None:
+    # Forced on for every trip (hop_landings -1) on the busy random networks of the brute-force
+    # tests: the same arrivals as the search without it.
+    same = 0
+    for seed in range(chunk * 25, chunk * 25 + 25):
+        g = random_network(seed, 8, side_m=2000.0, busy_p=0.5, edge_p=0.9)
+        ids = list(g.nodes)
+        for k, soc in enumerate((1.0, 0.55)):
+            req = Request(ids[k], ids[-1 - k], payload_kg=0.2 * k, soc=soc, depart_s=40.0 * k)
+            a = ExactPlanner(g, PROFILE, hop_landings=-1.0).plan(req)
+            b = ExactPlanner(g, PROFILE, hops=False).plan(req)
+            assert type(a) is type(b), (seed, req, a, b)
+            if isinstance(a, Plan) and isinstance(b, Plan):
+                assert a.arrive_s == pytest.approx(b.arrive_s, abs=1e-6), (seed, req)
+                same += len(a.stops) > 0
+    assert same >= 8
