@@ -99,7 +99,7 @@ from typing import Any
 
 from planners.energy import DroneProfile
 from planners.exact_rules import trip_floor
-from planners.exact_search import Label, LabelSearch, lower_bound
+from planners.exact_search import HopBound, Label, LabelSearch, lower_bound
 from planners.paper import PaperPlanner
 from planners.plan import Infeasible, Plan, PlanResult, Request, Stop
 from planners.registry import register
@@ -123,7 +123,8 @@ class ExactPlanner:
     inflation (at most 1: no weighted pass); ``subnetwork`` is the largest share of the
     rooftops a bound may leave for the search to use a subnetwork's tables (0: always the full
     ones); ``hops`` adds the reverse search over landings (planners.exact_bound) to the bound
-    on trips that need more than ``hop_landings`` landings (below, it costs more than it saves).
+    on trips that need more than ``hop_landings`` landings (below, it costs more than it saves),
+    and a first trial ``hop_trial`` above its floor.
     None of them changes the answer, only how fast it comes.
     """
 
@@ -133,6 +134,7 @@ class ExactPlanner:
         self, graph: Any, profile: DroneProfile, *, max_labels: int = 2_000_000,
         upper_bound: bool = True, weight: float = 1.5, subnetwork: float = 0.5,
         trials: tuple[float, ...] = (0.08, 0.2), hops: bool = True, hop_landings: float = 3.0,
+        hop_trial: float = 0.02,
     ) -> None:
         self.idx: NetworkIndex = network_index(graph, profile)
         self.profile = profile
@@ -141,6 +143,7 @@ class ExactPlanner:
         self.weight = weight
         self.subnetwork = subnetwork
         self.trials = trials
+        self.hop_trial = hop_trial
         self._paper = PaperPlanner(graph, profile)
         self._labels = LabelSearch(self.idx, profile, hops=hops, min_landings=hop_landings)
 
@@ -180,12 +183,20 @@ class ExactPlanner:
             on_net = float(shared[1](dst)[src])
             if math.isfinite(on_net) and on_net > idx.straight(src, dst):
                 base = min(self._trip_floor(req, src, dst, on_net), top)
-        for step in steps:
-            trial = min(at(step), top)
+        # The reverse search over landings for the first trial serves every trial up to it (its
+        # H bounds every plan before that bound), and its floor, a tight one on long trips, puts
+        # a trial just above it first.
+        bounds = [min(at(step), top) for step in steps]
+        hops = self._labels.hop_bound(req, src, dst, bounds[0], shared) if steps else None
+        if hops is not None and math.isfinite(hops.floor):
+            first = hops.floor + (hops.floor - req.depart_s) * self.hop_trial + 1e-9
+            bounds = [b for b in [first] if b < bounds[0]] + bounds
+        for trial in bounds:
             if trial >= incumbent:
                 break
             tables = shared if shared is not None else self._reach_for(req, src, dst, trial)
-            found = self._search(req, src, dst, weight=1.0, bound=trial, tables=tables)
+            found = self._search(req, src, dst, weight=1.0, bound=trial, tables=tables,
+                                 hops=hops)
             if isinstance(found, Infeasible):
                 return found
             if found[1] is not None:
@@ -258,11 +269,11 @@ class ExactPlanner:
 
     def _search(
         self, req: Request, src: int, dst: int, *, weight: float, bound: float,
-        tables: tuple[Any, Any] | None = None,
+        tables: tuple[Any, Any] | None = None, hops: HopBound | None = None,
     ) -> tuple[float, tuple[int, float, float] | None, list[Label]] | Infeasible:
         """One label search (planners.exact_search) with this planner's label cap."""
         return self._labels.run(req, src, dst, weight=weight, bound=bound, tables=tables,
-                                max_labels=self.max_labels, name=self.name)
+                                max_labels=self.max_labels, name=self.name, hops=hops)
 
     # -- the answer ---------------------------------------------------------------------------
 

@@ -25,6 +25,17 @@ _EPS = 1e-12  # float slack in feasibility tests (verify allows 1e-6)
 _DOM = 1e-9  # dominance slack
 
 
+@dataclass(frozen=True, slots=True)
+class HopBound:
+    """H per node (planners.exact_bound) for searches bounded by at most ``bound``, its costs,
+    and the floor it puts under every arrival before ``bound``."""
+
+    pot: np.ndarray
+    costs: HopCosts
+    bound: float
+    floor: float
+
+
 @dataclass(slots=True)
 class Label:
     """A touchdown at a stop (or the root at the source) and how it was reached."""
@@ -69,13 +80,70 @@ class LabelSearch:
         self.min_landings = min_landings  # ... or the trip needs no more landings than this
         self._curves: dict[float, tuple[list[float], list[float]]] = {}
 
+    def _left(self, dst: int, distances: Any) -> np.ndarray:
+        """Distance left to the destination: over the network (every completion flies at least
+        that), never less than the straight line."""
+        idx = self.idx
+        dxyz: np.ndarray = np.linalg.norm(idx.xyz - idx.xyz[dst], axis=1)
+        if distances is not None:
+            dxyz = np.maximum(dxyz, distances(dst))
+        return dxyz
+
+    def _stops(self, req: Request, src: int, dst: int, bound: float) -> tuple[np.ndarray, float]:
+        """The rooftops where a stop can still beat the bound (the destination is no stop), and
+        the fastest charger among them: every plan that can beat the bound charges only there."""
+        idx, p = self.idx, self.profile
+        stop_ok = lower_bound(idx, p, req, src, dst, stop=True) < bound if math.isfinite(bound) \
+            else np.ones(len(idx.ids), dtype=bool)
+        stop_ok[dst] = False
+        rates = idx.rate[stop_ok & idx.charger]
+        return stop_ok, float(rates.max()) if len(rates) else 0.0
+
+    def hop_bound(
+        self, req: Request, src: int, dst: int, bound: float, tables: tuple[Any, Any] | None,
+    ) -> HopBound | None:
+        """The reverse search over landings for searches bounded by at most ``bound`` (one may
+        serve several trials), or None where it is not worth it (see ``_hops``)."""
+        distances = self.idx.distances_from if tables is None else tables[1]
+        stop_ok, max_rate = self._stops(req, src, dst, bound)
+        if max_rate <= 0:
+            return None
+        costs = HopCosts(self.profile, self.idx.drain(req.payload_kg) / self.profile.speed_mps,
+                         max_rate)
+        return self._hops(req, src, dst, bound, self._left(dst, distances), stop_ok, costs)
+
+    def _hops(
+        self, req: Request, src: int, dst: int, bound: float, dxyz: np.ndarray,
+        stop_ok: np.ndarray, costs: HopCosts,
+    ) -> HopBound | None:
+        """H on the rooftops a plan before ``bound`` may land on, and the floor it puts under
+        the arrival; only on trips of many landings (there the distance bound is loosest and
+        the search longest, while the hop pairs cost about a microsecond each)."""
+        idx, p = self.idx, self.profile
+        usable = 1.0 - p.reserve - p.stop_soc
+        short = float(dxyz[src]) * costs.per_m + p.reserve - req.soc
+        landings = short / usable if usable > 0 else INF
+        if not (self.hops and math.isfinite(bound) and landings > self.min_landings):
+            return None
+        near = via_floor(costs, depart=req.depart_s, soc0=req.soc, to_dst=dxyz,
+                         from_src=np.linalg.norm(idx.xyz - idx.xyz[src], axis=1))
+        pot = hop_potential(idx.xyz, costs, dst=dst, to_dst=dxyz, from_src=None,
+                            stops=stop_ok & (near < bound), max_pairs=self.max_pairs)
+        if pot is None:
+            return None
+        floor = root_floor(idx.xyz, costs, pot, src=src, dst=dst, to_dst=dxyz, soc0=req.soc,
+                           depart=req.depart_s)
+        return HopBound(pot=pot, costs=costs, bound=bound, floor=floor)
+
     def run(
         self, req: Request, src: int, dst: int, *, weight: float, bound: float,
         tables: tuple[Any, Any] | None = None, max_labels: int, name: str,
+        hops: HopBound | None = None,
     ) -> tuple[float, tuple[int, float, float] | None, list[Label]] | Infeasible:
         """Best-first search with priority a + weight x h; exact (A*) when weight is 1.
 
-        ``max_labels`` caps the labels pushed (then an ``Infeasible`` from ``name`` says so)."""
+        ``max_labels`` caps the labels pushed (then an ``Infeasible`` from ``name`` says so);
+        ``hops`` is a ``hop_bound`` for a bound at least this one (computed here otherwise)."""
         idx, p = self.idx, self.profile
         reach, distances = (idx.reach, idx.distances_from) if tables is None else tables
         speed, reserve = p.speed_mps, p.reserve
@@ -83,39 +151,19 @@ class LabelSearch:
         allow_wait = bool(idx.busy.any())  # landing only to wait pays only if some pad is busy
         has_busy = allow_wait
         gcount, gptr, glo, ghi = idx.gcount, idx.gptr, idx.glo, idx.ghi
-        # Distance left to the destination: over the network (every completion flies at least
-        # that), never less than the straight line.
-        dxyz = np.linalg.norm(idx.xyz - idx.xyz[dst], axis=1)
-        if distances is not None:
-            dxyz = np.maximum(dxyz, distances(dst))
-        # The rooftops where a stop can still beat the bound (the destination is no stop), and
-        # the fastest charger among them: every plan that can beat the bound charges only there.
-        stop_ok = lower_bound(idx, p, req, src, dst, stop=True) < bound if math.isfinite(bound) \
-            else np.ones(len(idx.ids), dtype=bool)
-        stop_ok[dst] = False
-        rates = idx.rate[stop_ok & idx.charger]
-        max_rate = float(rates.max()) if len(rates) else 0.0
+        dxyz = self._left(dst, distances)
+        stop_ok, max_rate = self._stops(req, src, dst, bound)
         # The reverse search over landings (planners.exact_bound): a second admissible bound,
         # exact up to hop lengths on plans that land at the reserve, and fewer stops to try.
         costs = HopCosts(p, per_m, max_rate) if max_rate > 0 else None
         pot: np.ndarray | None = None
-        # Only on trips of many landings: there the distance bound is loosest and the search
-        # longest, while the hop pairs cost about a microsecond each.
-        usable_src = 1.0 - reserve - p.stop_soc
-        short = float(dxyz[src]) * per_m + reserve - req.soc
-        landings = short / usable_src if usable_src > 0 else INF
-        if (self.hops and costs is not None and math.isfinite(bound)
-                and landings > self.min_landings):
-            near = via_floor(costs, depart=req.depart_s, soc0=req.soc, to_dst=dxyz,
-                             from_src=np.linalg.norm(idx.xyz - idx.xyz[src], axis=1))
-            stops = stop_ok & (near < bound)
-            pot = hop_potential(idx.xyz, costs, dst=dst, to_dst=dxyz, from_src=None,
-                                stops=stops, max_pairs=self.max_pairs)
-            if pot is not None:
-                stop_ok = stops
-                if root_floor(idx.xyz, costs, pot, src=src, dst=dst, to_dst=dxyz, soc0=req.soc,
-                              depart=req.depart_s) >= bound:
-                    return INF, None, []  # no plan beats the bound: nothing to search
+        if hops is None and costs is not None:
+            hops = self._hops(req, src, dst, bound, dxyz, stop_ok, costs)
+        if hops is not None and hops.bound >= bound and hops.costs.rate >= max_rate:
+            pot, costs = hops.pot, hops.costs
+            stop_ok &= np.isfinite(pot)
+            if hops.floor >= bound:
+                return INF, None, []  # no plan beats the bound: nothing to search
 
         inv_rate = 1.0 / max_rate if max_rate > 0 else INF
         inv_cv = inv_rate / p.cv_slow
@@ -138,6 +186,11 @@ class LabelSearch:
 
         def hv(nodes: np.ndarray, soc: np.ndarray) -> np.ndarray:
             soc = np.asarray(soc)
+            if pot is not None and costs is not None:
+                # On the long trips it is computed for, the hop bound is the tighter of the two
+                # (the flight left covers the SoC it over-credits near the destination).
+                out_h: np.ndarray = np.maximum(flight_left[nodes], pot[nodes] - costs.credit(soc))
+                return out_h
             f_n, m_n = fly[nodes], more[nodes]
             cc_here = np.maximum(knee - soc, 0.0)
             with np.errstate(invalid="ignore", divide="ignore"):
@@ -149,10 +202,7 @@ class LabelSearch:
                 cc = np.minimum(need, cc_here + ks * cc_stop)
                 t = ks * p.stop_s + cc * inv_rate + (need - cc) * inv_cv
                 out = flight_left[nodes] + np.where(need > 0, t, ks * p.stop_s).min(axis=0)
-            out = np.where(np.isnan(out), INF, out)  # 0 x inf: no charger anywhere
-            if pot is not None and costs is not None:
-                out = np.maximum(out, pot[nodes] - costs.credit(soc))
-            return out
+            return np.where(np.isnan(out), INF, out)  # 0 x inf: no charger anywhere
 
         def alive(arr: np.ndarray, hval: np.ndarray) -> np.ndarray:
             """Which of these labels may still beat the best found and the bound."""
