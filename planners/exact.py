@@ -61,7 +61,15 @@ charging: that time is convex in the count, so k, k + 1, k + 2 and the two count
 kink (where the CC room covers the SoC missing) hold the minimum. The distance left is the
 shortest path to the destination over the network the search flies on (never less than the
 straight line, all the weighted pass uses): every completion flies at least that far. Every
-term is at most what any completion spends, so h is admissible. The search stops when the
+term is at most what any completion spends, so h is admissible. On trips of many landings
+(where that bound is loosest: every landing there must sit on a rooftop, within a battery of
+the last, and charge above the knee costs more) h is instead the reverse search over landings
+of planners.exact_bound, taken no lower than the flight left: H(v), the least sum over hop
+paths to the destination of flight, landing and the charging c(e) each hop implies, minus the
+charging the touchdown's own SoC stands for (admissible by a telescoping sum over the charge
+curve; its proof is there). It drops the rooftops no plan before the bound can land on, gives
+infinity where no hop path reaches the destination (energy-infeasible labels are never
+pushed), and its value at the source is a floor on the trip. The search stops when the
 best arrival found is no later than the smallest a + h left (A* optimality with an admissible
 h; labels are never closed, only dominated).
 
@@ -79,7 +87,9 @@ no plan beats B.
 
 Which bounds. First trial bounds just above a floor on the trip (h at the source over the
 largest trial's subnetwork): 8 % and 20 % above it, both on that one subnetwork
-(``trials``); most requests end in the first, on a subnetwork of a few hundred rooftops. If
+(``trials``); most requests end in the first, on a subnetwork of a few hundred rooftops. On
+long trips one reverse search over landings, for the first trial's bound, serves the trials
+up to it, and a trial 2 % above its floor (``hop_trial``) goes first. If
 none does, the earliest arrival a trial found (a real plan) bounds the last search; if none
 found any, incumbents: the ``paper`` heuristic's plan, then the same search with the
 straight-line h inflated 1.5-fold (weighted A*: quick, within 1.5 x the optimum and usually
@@ -98,6 +108,7 @@ import math
 from typing import Any
 
 from planners.energy import DroneProfile
+from planners.exact_reach import RangeReach
 from planners.exact_rules import trip_floor
 from planners.exact_search import HopBound, Label, LabelSearch, lower_bound
 from planners.paper import PaperPlanner
@@ -145,6 +156,7 @@ class ExactPlanner:
         self.trials = trials
         self.hop_trial = hop_trial
         self._paper = PaperPlanner(graph, profile)
+        self._ranged = RangeReach(self.idx)
         self._labels = LabelSearch(self.idx, profile, hops=hops, min_landings=hop_landings)
 
     def plan(self, request: Request) -> PlanResult:
@@ -257,15 +269,16 @@ class ExactPlanner:
         of the subnetwork that can still beat ``bound`` when that is small (a few hundred
         rooftops around the straight line, typically)."""
         idx = self.idx
+        # No leg between landings flies further than a full battery with this payload.
+        per_m = idx.drain(req.payload_kg) / self.profile.speed_mps
+        legs = (1.0 - self.profile.reserve) / per_m
         if not math.isfinite(bound) or self.subnetwork <= 0:
-            return idx.reach, idx.distances_from
+            return self._ranged.tables(legs), idx.distances_from
         keep = lower_bound(idx, self.profile, req, src, dst, stop=False) < bound
         keep[src] = keep[dst] = True
         if keep.sum() > self.subnetwork * len(keep):
-            return idx.reach, idx.distances_from
-        # No leg between landings flies further than a full battery with this payload.
-        per_m = idx.drain(req.payload_kg) / self.profile.speed_mps
-        return idx.reach_within(keep, (1.0 - self.profile.reserve) / per_m)
+            return self._ranged.tables(legs), idx.distances_from
+        return idx.reach_within(keep, legs)
 
     def _search(
         self, req: Request, src: int, dst: int, *, weight: float, bound: float,
