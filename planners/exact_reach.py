@@ -29,6 +29,14 @@ class RangeReach:
         self.max_tables = max_tables  # cached tables at most, over all steps
         self._steps: dict[int, dict[int, Reach]] = {}
         self._count = 0
+        self._span: float | None = None
+
+    def _extent(self) -> float:
+        """The diagonal of the network's bounding box (metres)."""
+        if self._span is None:
+            xyz = self.idx.xyz
+            self._span = float(np.linalg.norm(np.ptp(xyz, axis=0))) if len(xyz) else 0.0
+        return self._span
 
     def limit(self, range_m: float) -> tuple[int, float]:
         """The step of ``range_m`` and its limit (metres): the smallest full range / STEP**k
@@ -40,16 +48,29 @@ class RangeReach:
         return k, full / STEP**k
 
     def tables(self, range_m: float) -> Callable[[int], Reach]:
-        """The reach function for legs of at most ``range_m`` metres."""
+        """The reach function for legs of at most ``range_m`` metres.
+
+        A table already built with a larger limit (a longer range's, or the shared one) serves
+        as it is: a search only flies the legs its SoC allows, so a wider table changes nothing
+        but its size. Where the limit still spans half the network's extent, the cut tables
+        would hold nearly every rooftop anyway and the shared ones are used."""
         k, limit = self.limit(range_m)
-        if k == 0:
+        if k == 0 or limit >= 0.5 * self._extent():
             return self.idx.reach
         cache = self._steps.setdefault(k, {})
-        csr = self.idx.csr
+        wider = [self._steps.setdefault(j, {}) for j in range(k - 1, 0, -1)]
+        idx = self.idx
+        csr = idx.csr
 
         def reach(i: int) -> Reach:
             got = cache.get(i)
             if got is None:
+                for c in wider:
+                    got = c.get(i)
+                    if got is not None:
+                        return got
+                if idx.has_reach(i):
+                    return idx.reach(i)
                 if self._count >= self.max_tables:  # a long-lived planner: start afresh
                     for c in self._steps.values():
                         c.clear()
