@@ -145,22 +145,22 @@ def hop_potential(
     pairs = cKDTree(pts).query_pairs(radius * (1 + 1e-12), output_type="ndarray")
     if len(pairs) > max_pairs:
         return None
+    # A hop costs the same both ways but for the last one, into the destination (the last
+    # index, so always b): one undirected edge per pair, searched from the destination.
     a, b = pairs[:, 0], pairs[:, 1]
-    i = np.concatenate([a, b])  # hop i -> j, both directions
-    j = np.concatenate([b, a])
-    d = np.linalg.norm(pts[i] - pts[j], axis=1)
+    d = np.linalg.norm(pts[a] - pts[b], axis=1)
     dn = to_dst[nodes]
-    d = np.maximum(d, np.abs(dn[i] - dn[j]))
+    d = np.maximum(d, np.abs(dn[a] - dn[b]))
     if from_src is not None:
         ds = from_src[nodes]
         with np.errstate(invalid="ignore"):
-            d = np.maximum(d, np.nan_to_num(np.abs(ds[i] - ds[j]), nan=0.0, posinf=0.0))
-    w = costs.weights(d, j == n - 1)
+            d = np.maximum(d, np.nan_to_num(np.abs(ds[a] - ds[b]), nan=0.0, posinf=0.0))
+    w = costs.weights(d, b == n - 1)
     keep = np.isfinite(w)
-    # Reversed edges (j -> i), so one search from the destination gives every H(i); the tiny
-    # offset keeps zero-cost hops as edges (scipy drops explicit zeros), and _SLACK undoes it.
-    graph = csr_matrix((w[keep] + 1e-12, (j[keep], i[keep])), shape=(n, n))
-    h = dijkstra(graph, directed=True, indices=n - 1)
+    # The tiny offset keeps zero-cost hops as edges (scipy drops explicit zeros); _SLACK
+    # undoes it.
+    graph = csr_matrix((w[keep] + 1e-12, (a[keep], b[keep])), shape=(n, n))
+    h = dijkstra(graph, directed=False, indices=n - 1)
     out = np.full(len(xyz), INF)
     out[nodes] = np.maximum(h - _SLACK, 0.0)
     return out

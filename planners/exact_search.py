@@ -72,7 +72,7 @@ class LabelSearch:
     """The searches on one network index and profile; keeps the charge curves per pad rate."""
 
     def __init__(self, idx: NetworkIndex, profile: DroneProfile, *, hops: bool = True,
-                 max_pairs: int = 150_000, min_landings: float = 3.0) -> None:
+                 max_pairs: int = 350_000, min_landings: float = 3.0) -> None:
         self.idx = idx
         self.profile = profile
         self.hops = hops  # use the reverse search over landings (planners.exact_bound)
