@@ -97,7 +97,9 @@ optimal), bounded by the first; the A* run bounded by the better of the two then
 improves it. ``max_labels`` caps the work; hitting it returns an ``Infeasible`` that says so,
 never a silent answer.
 
-Shared with ``paper`` (planners.search): node arrays, flat free gaps, cached reach tables.
+Shared with ``paper`` (planners.search): node arrays, flat free gaps, cached reach tables
+(cut to the request's leg range where that is well short of the empty drone's:
+planners.exact_reach).
 Expansion is vectorised (a column per pad and gap, a row per departure; planners.exact_rules).
 """
 
