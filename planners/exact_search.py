@@ -157,7 +157,7 @@ class LabelSearch:
         # exact up to hop lengths on plans that land at the reserve, and fewer stops to try.
         costs = HopCosts(p, per_m, max_rate) if max_rate > 0 else None
         pot: np.ndarray | None = None
-        if hops is None and costs is not None:
+        if (hops is None or hops.bound < bound) and costs is not None:
             hops = self._hops(req, src, dst, bound, dxyz, stop_ok, costs)
         if hops is not None and hops.bound >= bound and hops.costs.rate >= max_rate:
             pot, costs = hops.pot, hops.costs
