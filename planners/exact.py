@@ -61,7 +61,15 @@ charging: that time is convex in the count, so k, k + 1, k + 2 and the two count
 kink (where the CC room covers the SoC missing) hold the minimum. The distance left is the
 shortest path to the destination over the network the search flies on (never less than the
 straight line, all the weighted pass uses): every completion flies at least that far. Every
-term is at most what any completion spends, so h is admissible. The search stops when the
+term is at most what any completion spends, so h is admissible. On trips of many landings
+(where that bound is loosest: every landing there must sit on a rooftop, within a battery of
+the last, and charge above the knee costs more) h is instead the reverse search over landings
+of planners.exact_bound, taken no lower than the flight left: H(v), the least sum over hop
+paths to the destination of flight, landing and the charging c(e) each hop implies, minus the
+charging the touchdown's own SoC stands for (admissible by a telescoping sum over the charge
+curve; its proof is there). It drops the rooftops no plan before the bound can land on, gives
+infinity where no hop path reaches the destination (energy-infeasible labels are never
+pushed), and its value at the source is a floor on the trip. The search stops when the
 best arrival found is no later than the smallest a + h left (A* optimality with an admissible
 h; labels are never closed, only dominated).
 
@@ -79,7 +87,9 @@ no plan beats B.
 
 Which bounds. First trial bounds just above a floor on the trip (h at the source over the
 largest trial's subnetwork): 8 % and 20 % above it, both on that one subnetwork
-(``trials``); most requests end in the first, on a subnetwork of a few hundred rooftops. If
+(``trials``); most requests end in the first, on a subnetwork of a few hundred rooftops. On
+long trips one reverse search over landings, for the first trial's bound, serves the trials
+up to it, and a trial 2 % above its floor (``hop_trial``) goes first. If
 none does, the earliest arrival a trial found (a real plan) bounds the last search; if none
 found any, incumbents: the ``paper`` heuristic's plan, then the same search with the
 straight-line h inflated 1.5-fold (weighted A*: quick, within 1.5 x the optimum and usually
@@ -87,7 +97,9 @@ optimal), bounded by the first; the A* run bounded by the better of the two then
 improves it. ``max_labels`` caps the work; hitting it returns an ``Infeasible`` that says so,
 never a silent answer.
 
-Shared with ``paper`` (planners.search): node arrays, flat free gaps, cached reach tables.
+Shared with ``paper`` (planners.search): node arrays, flat free gaps, cached reach tables
+(cut to the request's leg range where that is well short of the empty drone's:
+planners.exact_reach).
 Expansion is vectorised (a column per pad and gap, a row per departure; planners.exact_rules).
 """
 
@@ -98,8 +110,9 @@ import math
 from typing import Any
 
 from planners.energy import DroneProfile
+from planners.exact_reach import RangeReach
 from planners.exact_rules import trip_floor
-from planners.exact_search import Label, LabelSearch, lower_bound
+from planners.exact_search import HopBound, Label, LabelSearch, lower_bound
 from planners.paper import PaperPlanner
 from planners.plan import Infeasible, Plan, PlanResult, Request, Stop
 from planners.registry import register
@@ -122,7 +135,10 @@ class ExactPlanner:
     are the trial bounds' margins over the trip's floor; ``weight`` is the weighted A*'s
     inflation (at most 1: no weighted pass); ``subnetwork`` is the largest share of the
     rooftops a bound may leave for the search to use a subnetwork's tables (0: always the full
-    ones). None of them changes the answer, only how fast it comes.
+    ones); ``hops`` adds the reverse search over landings (planners.exact_bound) to the bound
+    on trips that need more than ``hop_landings`` landings (below, it costs more than it saves),
+    and a first trial ``hop_trial`` above its floor.
+    None of them changes the answer, only how fast it comes.
     """
 
     name = "exact"
@@ -130,7 +146,8 @@ class ExactPlanner:
     def __init__(
         self, graph: Any, profile: DroneProfile, *, max_labels: int = 2_000_000,
         upper_bound: bool = True, weight: float = 1.5, subnetwork: float = 0.5,
-        trials: tuple[float, ...] = (0.08, 0.2),
+        trials: tuple[float, ...] = (0.08, 0.2), hops: bool = True, hop_landings: float = 3.0,
+        hop_trial: float = 0.02,
     ) -> None:
         self.idx: NetworkIndex = network_index(graph, profile)
         self.profile = profile
@@ -139,8 +156,10 @@ class ExactPlanner:
         self.weight = weight
         self.subnetwork = subnetwork
         self.trials = trials
+        self.hop_trial = hop_trial
         self._paper = PaperPlanner(graph, profile)
-        self._labels = LabelSearch(self.idx, profile)
+        self._ranged = RangeReach(self.idx)
+        self._labels = LabelSearch(self.idx, profile, hops=hops, min_landings=hop_landings)
 
     def plan(self, request: Request) -> PlanResult:
         """The earliest-arrival plan for ``request``, or why there is none."""
@@ -178,12 +197,20 @@ class ExactPlanner:
             on_net = float(shared[1](dst)[src])
             if math.isfinite(on_net) and on_net > idx.straight(src, dst):
                 base = min(self._trip_floor(req, src, dst, on_net), top)
-        for step in steps:
-            trial = min(at(step), top)
+        # The reverse search over landings for the first trial serves every trial up to it (its
+        # H bounds every plan before that bound), and its floor, a tight one on long trips, puts
+        # a trial just above it first.
+        bounds = [min(at(step), top) for step in steps]
+        hops = self._labels.hop_bound(req, src, dst, bounds[0], shared) if steps else None
+        if hops is not None and math.isfinite(hops.floor):
+            first = hops.floor + (hops.floor - req.depart_s) * self.hop_trial + 1e-9
+            bounds = [b for b in [first] if b < bounds[0]] + bounds
+        for trial in bounds:
             if trial >= incumbent:
                 break
             tables = shared if shared is not None else self._reach_for(req, src, dst, trial)
-            found = self._search(req, src, dst, weight=1.0, bound=trial, tables=tables)
+            found = self._search(req, src, dst, weight=1.0, bound=trial, tables=tables,
+                                 hops=hops)
             if isinstance(found, Infeasible):
                 return found
             if found[1] is not None:
@@ -244,23 +271,24 @@ class ExactPlanner:
         of the subnetwork that can still beat ``bound`` when that is small (a few hundred
         rooftops around the straight line, typically)."""
         idx = self.idx
+        # No leg between landings flies further than a full battery with this payload.
+        per_m = idx.drain(req.payload_kg) / self.profile.speed_mps
+        legs = (1.0 - self.profile.reserve) / per_m
         if not math.isfinite(bound) or self.subnetwork <= 0:
-            return idx.reach, idx.distances_from
+            return self._ranged.tables(legs), idx.distances_from
         keep = lower_bound(idx, self.profile, req, src, dst, stop=False) < bound
         keep[src] = keep[dst] = True
         if keep.sum() > self.subnetwork * len(keep):
-            return idx.reach, idx.distances_from
-        # No leg between landings flies further than a full battery with this payload.
-        per_m = idx.drain(req.payload_kg) / self.profile.speed_mps
-        return idx.reach_within(keep, (1.0 - self.profile.reserve) / per_m)
+            return self._ranged.tables(legs), idx.distances_from
+        return idx.reach_within(keep, legs)
 
     def _search(
         self, req: Request, src: int, dst: int, *, weight: float, bound: float,
-        tables: tuple[Any, Any] | None = None,
+        tables: tuple[Any, Any] | None = None, hops: HopBound | None = None,
     ) -> tuple[float, tuple[int, float, float] | None, list[Label]] | Infeasible:
         """One label search (planners.exact_search) with this planner's label cap."""
         return self._labels.run(req, src, dst, weight=weight, bound=bound, tables=tables,
-                                max_labels=self.max_labels, name=self.name)
+                                max_labels=self.max_labels, name=self.name, hops=hops)
 
     # -- the answer ---------------------------------------------------------------------------
 
