@@ -227,7 +227,7 @@ def test_fly_on_sim_until_delivered_then_switch_to_mavlink_over_udp(sydney: Any)
     asyncio.run(run())
 
 
-@pytest.mark.slow  # a flight on the wall clock (the ground station plays in real time)
+@pytest.mark.slow  # a flight paced in real time (the ground station plays for a watcher)
 def test_mavlink_simulator_killed_mid_flight_shows_link_loss_within_3_s(sydney: Any) -> None:
     city, graph, profile = sydney
     src, dst = far_pair(graph)
@@ -278,7 +278,7 @@ def test_fresh_start_prefills_a_delivery_that_needs_a_stop_or_two(sydney: Any) -
     assert all(graph.nodes[n].get("name") for n in pair)  # landmarks, when the map names them
 
 
-@pytest.mark.slow  # a flight on the wall clock (the ground station plays in real time)
+@pytest.mark.slow  # a flight paced in real time (the ground station plays for a watcher)
 def test_abort_lands_at_a_rooftop_and_land_now_lands_where_it_is(sydney: Any) -> None:
     city, graph, profile = sydney
     src, dst = "world-tower", "international-tower-2"
@@ -294,7 +294,9 @@ def test_abort_lands_at_a_rooftop_and_land_now_lands_where_it_is(sydney: Any) ->
             app.action_fly()
             await until(pilot, lambda: any(line.startswith("leg 1/")
                                            for line in app.event_log.lines_text), 20, "a leg")
+            app.world.hold()  # on leg 1 when the operator aborts, however loaded the machine
             app.action_abort()
+            app.world.release()
             await until(pilot, lambda: app.runner is None, 60, "the abort to land")
             result = app.result
             assert result is not None and not result.delivered and result.outcome == "aborted"

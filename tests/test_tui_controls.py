@@ -453,7 +453,7 @@ def test_bad_pad_lines_give_a_one_line_reason_and_change_nothing(testbed: Any) -
     asyncio.run(run())
 
 
-@pytest.mark.slow  # a flight on the wall clock (the ground station plays in real time)
+@pytest.mark.slow  # a flight paced in real time (the ground station plays for a watcher)
 def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
     sydney: Any,
 ) -> None:
@@ -462,7 +462,7 @@ def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
 
     async def run() -> None:
         app = _app(sydney, vehicles=("sim",), source=src, destination=dst, planner="mixed",
-                   speedup=10.0)  # leg 1 takes 3 s of wall time: room to type
+                   speedup=10.0)
         async with app.run_test(size=SIZE) as pilot:
             slot = next(iter(app.slots.values()))
             await _until(pilot, lambda: slot.state == LinkState.CONNECTED)
@@ -473,13 +473,16 @@ def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
             first = plan.stops[0].node
             assert plan.path[1] != first  # a node to replan at before the stop
             app.action_fly()
-            # As soon as the mission runs (lifting off, or on leg 1 already): the replan is
-            # due at the first node flown past, a few simulated seconds later even on a
-            # loaded machine.
+            # As soon as the mission runs (lifting off): the replan is due at the first node
+            # flown past.
             await _until(pilot, lambda: app.runner is not None)
             runner = app.runner
             assert runner is not None
+            # The operator pauses the simulation while typing (the world keeps flying at 10x
+            # however slow the screen is: a loaded machine could type past the node).
+            app.world.hold()
             await _command(pilot, f"pad busy {first} 3600")  # outlasts the flight
+            app.world.release()
             assert f"pad {first} busy for 3600 s: replanning at the next node" \
                 in app.event_log.lines_text
             assert app.query_one(MapView).busy == (first,)
@@ -508,7 +511,7 @@ def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
     asyncio.run(run())
 
 
-@pytest.mark.slow  # a flight on the wall clock (the ground station plays in real time)
+@pytest.mark.slow  # a flight paced in real time (the ground station plays for a watcher)
 def test_the_speed_changes_mid_flight_by_key_and_by_command(
     sydney: tuple[Any, Any, Any],
 ) -> None:
