@@ -71,6 +71,7 @@ def main() -> None:
     ap.add_argument("--fly-orders", type=int, default=50)
     ap.add_argument("--fly-hours", type=float, default=0.5)
     ap.add_argument("--fly-only", action="store_true", help="only the flown figure")
+    ap.add_argument("--no-fly", action="store_true", help="only the strategy comparison")
     args = ap.parse_args()
 
     city = load_map("sydney-cbd")
@@ -108,7 +109,8 @@ def main() -> None:
               f"{s.ms_per_order * 50 / 1e3:>9.2f} {len(bad):>10}")
         for v in bad[:5]:
             print(f"    violation: {v}")
-    fly(graph, nodes, free, profile, args)
+    if not args.no_fly:
+        fly(graph, nodes, free, profile, args)
 
 
 def fly(graph: Any, nodes: list[str], free: list[str], profile: Any,

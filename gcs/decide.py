@@ -3,9 +3,10 @@
 What the runner plans with (``planning_profile``, ``replan_profile``), where it flies
 (``fly_target``, ``pass_tolerance``), what the plan predicts along the path (``timeline``),
 whether a pad or a stop ahead conflicts (``busy_at``, ``conflicts``), whether to turn back on a
-leg (``turn_back``), whether the reserve holds at the next landing (``reserve_ahead``) and where
-to land instead (``free_pad_near``, ``abort_landing``). No vehicle, no clock, no event loop:
-tests call them directly. ``RunnerOptions`` holds the policies they read.
+leg (``turn_back``), whether the reserve holds at the next landing (``reserve_ahead``), where
+to land instead (``free_pad_near``, ``abort_landing``) and what to do over a pad that is busy
+on arrival (``busy_pad_choice``: hold over it, divert, or land). No vehicle, no clock, no
+event loop: tests call them directly. ``RunnerOptions`` holds the policies they read.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ class RunnerOptions:
     late_tolerance_s: float = 5.0
     replan_hover_s: float = 10.0  # vehicle seconds to hover for a replan before landing
     replan_hover_soc: float = 0.03  # SoC a replan may hover away (planned for) before landing
+    max_hold_s: float = 600.0  # the longest hover over a busy pad before diverting instead
     verify: bool = True
 
     def __post_init__(self) -> None:
@@ -189,6 +191,21 @@ def busy_at(graph: Any, node: str, t: float) -> bool:
     return any(b0 <= t < b1 for b0, b1 in pad.busy)
 
 
+def busy_until(graph: Any, node: str, t: float) -> float:
+    """When ``node``'s pad frees after mission time ``t``: the end of the run of busy windows
+    (touching or overlapping) that holds ``t``; ``t`` itself when the pad is free then."""
+    pad: Pad = graph.nodes[node].get("pad") or Pad()
+    end = t
+    windows = sorted(pad.busy)
+    grew = True
+    while grew:
+        grew = False
+        for b0, b1 in windows:
+            if b0 <= end < b1:
+                end, grew = b1, True
+    return end
+
+
 def conflicts(graph: Any, plan: Plan, idx: int, first_stop: int, *, shift: float) -> bool:
     """Whether a hop of ``plan`` from path index ``idx`` on left the network, or a stop from
     ``first_stop`` on (shifted by ``shift`` seconds) meets a pad's busy window."""
@@ -274,6 +291,59 @@ def free_pad_near(
         if best is None or key < best:
             best = key
     return None if best is None else best[2]
+
+
+@dataclass(frozen=True, slots=True)
+class BusyPadChoice:
+    """What to do over a pad that is busy on arrival (``busy_pad_choice``).
+
+    ``action``: ``hold`` (hover over it until ``until_s``, then land), ``divert`` (land on
+    ``to`` instead) or ``land`` (neither is possible: land on it anyway). ``soc_after``: the
+    SoC projected after that landing; ``hold_soc``: what holding would have left."""
+
+    action: str
+    node: str
+    until_s: float
+    to: str | None
+    soc: float
+    soc_after: float
+    hold_soc: float
+    reason: str
+
+
+def busy_pad_choice(
+    graph: Any, node: str, *, t: float, soc: float, profile: DroneProfile, reserve: float,
+    payload_kg: float, destination: str, max_hold_s: float,
+) -> BusyPadChoice:
+    """Hold over ``node`` (busy at mission time ``t``) until it frees, or divert.
+
+    Holding is priced as it flies: hovering drains at ``profile``'s drain with the parcel
+    for every second until the pad frees (``busy_until``), and the landing costs
+    ``stop_soc``; it is chosen when that leaves at least ``reserve`` and lasts at most
+    ``max_hold_s``. Otherwise the best free pad joined to ``node`` in reach above
+    ``reserve`` (``free_pad_near``) is landed on; with none, the drone lands on ``node``
+    (reported: a conflict no choice avoids). ``profile``: the drain measured so far."""
+    until = busy_until(graph, node, t)
+    wait = max(until - t, 0.0)
+    hold_soc = soc - wait * drain_rate(profile, payload_kg) - profile.stop_soc
+    if wait <= max_hold_s and hold_soc >= reserve:
+        return BusyPadChoice("hold", node, until, None, soc, hold_soc, hold_soc,
+                             f"pad {node} is taken until {until:.1f} s: holding {wait:.1f} s "
+                             f"over it leaves SoC {hold_soc:.3f}")
+    why = (f"holding {wait:.0f} s would last over {max_hold_s:.0f} s" if wait > max_hold_s
+           else f"holding {wait:.1f} s would leave SoC {hold_soc:.3f}, below the reserve "
+           f"{reserve:.3f}")
+    alt = free_pad_near(graph, node, soc=soc, profile=profile, reserve=reserve,
+                        payload_kg=payload_kg, destination=destination, t=t)
+    if alt is not None:
+        need = flight_soc(profile, float(graph[node][alt]["length"]), payload_kg)
+        after = soc - need - profile.stop_soc
+        return BusyPadChoice("divert", node, until, alt, soc, after, hold_soc,
+                             f"pad {node} is taken until {until:.1f} s and {why}: "
+                             f"diverting to {alt}")
+    return BusyPadChoice("land", node, until, None, soc, soc - profile.stop_soc, hold_soc,
+                         f"pad {node} is taken until {until:.1f} s, {why} and no free pad "
+                         "is in reach: landing on it")
 
 
 def abort_landing(

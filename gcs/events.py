@@ -120,6 +120,22 @@ class Replanned(Event):
 
 
 @dataclass(frozen=True, slots=True)
+class BusyPad(Event):
+    """Arrived over ``node`` and found its pad taken: ``action`` hold (hover until
+    ``until_s``), divert (to ``to``) or land (no other choice); see
+    ``gcs.decide.busy_pad_choice``."""
+
+    kind: ClassVar[str] = "busy_pad"
+    node: str
+    action: str
+    until_s: float
+    to: str | None
+    soc: float
+    soc_after: float
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
 class LinkLostEvent(Event):
     """The link went silent."""
 

@@ -75,7 +75,7 @@ class LiveBook:
             moved = True
             arrive.t0 = leg.touchdown_s
             arrive.t1 = max(arrive.t1, arrive.t0)
-        self.book.version += 1
+        self.book.touch()
         if moved:
             self._record("moved", did, why, [stay, *b.stops[k], arrive])
         return self.clashes([stay, *b.stops[k], arrive], did)
@@ -91,7 +91,7 @@ class LiveBook:
         arrive = b.stays[k + 1]
         arrive.t0 = touchdown
         arrive.t1 = max(arrive.t1, touchdown)
-        self.book.version += 1
+        self.book.touch()
         self._record("replanned", did, why, [*b.stops[k], arrive])
         return self.clashes([*b.stops[k], arrive], did)
 
@@ -103,7 +103,7 @@ class LiveBook:
         late = t - arrive.t0
         arrive.t0 = t
         arrive.t1 = max(arrive.t1, t)
-        self.book.version += 1
+        self.book.touch()
         self._record("moved", did, f"touched down {late:+.1f} s against the booking", [arrive])
         return self.clashes([arrive], did)
 
@@ -121,7 +121,7 @@ class LiveBook:
         if late <= 1e-6:
             return []
         e.t0, e.t1 = t, e.t1 + late
-        self.book.version += 1
+        self.book.touch()
         self._record("moved", did, f"touched down on stop {node} {late:+.1f} s late", [e])
         return self.clashes([e], did)
 
@@ -131,7 +131,7 @@ class LiveBook:
         if stay.t1 >= t1 - 1e-6:
             return []
         stay.t1 = t1
-        self.book.version += 1
+        self.book.touch()
         self._record("moved", did, why, [stay])
         return self.clashes([stay], did)
 

@@ -225,26 +225,44 @@ class MissionRunner(StopHandling):
                 if await self._replan(nxt, tel.soc, why, airborne=True):
                     await self._over(nxt)
                     continue
-                busy = self._busy_now(nxt)  # after the solve: a window may have ended
-                alt = self._free_pad_near(nxt) if busy else None
-                if alt is not None:
-                    # Too little charge to plan on from the air, and this pad is taken: land
-                    # on the best free pad in reach (the real reserve, not the planning one).
-                    self._emit(Deviation(
-                        t=self.now(), node=nxt, soc=self._tel().soc, planned_soc=tel.soc,
-                        reason=f"pad {nxt} is busy and no plan leaves from the air here: "
-                               f"diverting to {alt} to land"))
-                    await self._divert(nxt, alt)
-                    s.flown.append(alt)
-                    nxt = alt
-                elif busy:
-                    self._emit(Deviation(
-                        t=self.now(), node=nxt, soc=self._tel().soc, planned_soc=tel.soc,
-                        reason=f"pad {nxt} is busy and no free pad is in reach: landing on it"))
+                # Too little charge to plan on from the air: land here, once the pad is free
+                # (after the solve a window may have ended), or on a free pad in reach.
+                nxt = await self._land_or_divert(nxt, no_plan=tel.soc)
                 await self._recover(nxt, why)
+                continue
+            if nxt == plan.destination and self._busy_now(nxt):
+                # Over the destination and it is taken (no node left to replan at): hold over
+                # it until it frees, or land on a free pad in reach and plan on from there.
+                s.replan_why = None
+                to = await self._land_or_divert(nxt)
+                if to != nxt:
+                    await self._recover(to, f"destination {nxt} taken on arrival")
                 continue
             if s.idx in tl.stop_at:
                 await self._stop(nxt, plan.stops[tl.stop_at[s.idx]])
+
+    async def _land_or_divert(self, node: str, *, no_plan: float | None = None) -> str:
+        """Over ``node``: where to land. A pad free now is landed on; a taken one is held
+        over while that is affordable, else diverted from (``StopHandling._hold_over``).
+        ``no_plan``: a replan from the air here just failed (the SoC on arrival), and a
+        divert or a landing on the taken pad at once is reported as that deviation."""
+        if not self._busy_now(node):
+            return node
+        choice = await self._hold_over(node, report=no_plan is None)
+        if no_plan is not None and choice.action == "divert":
+            self._emit(Deviation(
+                t=self.now(), node=node, soc=self._tel().soc, planned_soc=no_plan,
+                reason=f"pad {node} is busy and no plan leaves from the air here: "
+                       f"diverting to {choice.to} to land"))
+        elif no_plan is not None and choice.action == "land":
+            self._emit(Deviation(
+                t=self.now(), node=node, soc=self._tel().soc, planned_soc=no_plan,
+                reason=f"pad {node} is busy and no free pad is in reach: landing on it"))
+        if choice.action != "divert" or choice.to is None:
+            return node
+        await self._divert(node, choice.to)
+        self._s.flown.append(choice.to)
+        return choice.to
 
     async def _fly_leg(self, a: str, b: str) -> str | TouchedDown:
         """Fly to ``b``'s target, emitting progress; returns the node reached: ``b``, or ``a``

@@ -4,18 +4,22 @@ A stop lands on its pad (or hovers at roof height, by policy), charges while the
 is below the plan's ``soc_depart`` on a vehicle that can charge, and otherwise waits the
 planned charge time and resets the battery estimate (ArduPilot SITL). A vehicle that can do
 neither has the rest planned without charging; a deficit at touchdown, a busy pad or a turned
-back leg replans from the ground there (``_recover``).
+back leg replans from the ground there (``_recover``). A pad found taken on arrival is held
+over until it frees, or diverted from, as ``gcs.decide.busy_pad_choice`` prices it
+(``_hold_over``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from typing import Any
 
-from gcs.events import Charging, Deviation, StopReached
+from gcs.decide import BusyPadChoice, busy_pad_choice
+from gcs.events import BusyPad, Charging, Deviation, StopReached
 from gcs.replan import Replanning
 from gcs.runner_base import MissionEnds
-from links.vehicle import LandedState
+from links.vehicle import LandedState, LinkError
 from maps.model import Pad
 
 
@@ -62,6 +66,42 @@ class StopHandling(Replanning):
             if not await self._replan_on_ground(node, why):
                 raise MissionEnds(self._no_way_on(node, why), "battery", node)
         await self._takeoff(node)
+
+    def _busy_choice(self, node: str) -> BusyPadChoice:
+        """``gcs.decide.busy_pad_choice`` over ``node`` now, at the drain measured so far."""
+        return busy_pad_choice(
+            self.graph, node, t=self.now(), soc=self._tel().soc,
+            profile=self._replan_profile(), reserve=self.profile.reserve,
+            payload_kg=self._s.request.payload_kg, destination=self._s.request.destination,
+            max_hold_s=self.options.max_hold_s)
+
+    async def _hold_over(self, node: str, *, report: bool = True) -> BusyPadChoice:
+        """Over ``node``, whose pad is taken: hover until it frees while that stays
+        affordable (each tick priced again: the window may move, the battery drain more than
+        planned), else divert or land. Every decision is a ``BusyPad`` event (``report``
+        False: a divert or landing at once is left to the caller to report); returns the
+        last one (``hold``: the pad is free now, land on it)."""
+        choice = self._busy_choice(node)
+        if report or choice.action == "hold":
+            self._emit_choice(choice)
+        if choice.action == "hold":
+            with contextlib.suppress(LinkError):
+                await self._command(self.vehicle.hold)
+        while choice.action == "hold" and self._busy_now(node):
+            await self._pause(self.options.tick_s)
+            tel = self._tel()
+            if self._link_down(tel):
+                await self._await_link()
+            self._note(tel)
+            again = self._busy_choice(node)
+            if again.action != "hold" or again.until_s > choice.until_s + 1e-6:
+                self._emit_choice(again)  # the pad stays taken longer, or the SoC ran short
+            choice = again
+        return choice
+
+    def _emit_choice(self, c: BusyPadChoice) -> None:
+        self._emit(BusyPad(t=self.now(), node=c.node, action=c.action, until_s=c.until_s,
+                           to=c.to, soc=c.soc, soc_after=c.soc_after, reason=c.reason))
 
     def _no_way_on(self, node: str, why: str) -> str:
         """Why a vehicle stays landed at ``node``: what a person can do about it."""

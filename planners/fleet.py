@@ -40,7 +40,14 @@ from planners.fleet_model import (
     Rejection,
     Reservation,
 )
-from planners.fleet_strategy import StrategyInfo, best_insertion, evict, registered, strategy
+from planners.fleet_strategy import (
+    StrategyInfo,
+    best_insertion,
+    evict,
+    greedy_insert,
+    registered,
+    strategy,
+)
 from planners.reservations import FOREVER, Book
 
 
@@ -128,16 +135,7 @@ def _result(name: str, book: Book, states: list[DroneState], rejected: list[Reje
 @strategy("greedy", "each order by ready time to the drone that delivers it first")
 def greedy(net: FleetNetwork, book: Book, states: list[DroneState],
            orders: list[Order]) -> list[Rejection]:
-    out: list[Rejection] = []
-    for order in orders:
-        got = best_insertion(net, book, states, order)
-        if isinstance(got, str) and evict(net, book, states, order):
-            got = best_insertion(net, book, states, order)
-        if isinstance(got, str):
-            out.append(Rejection(order.id, got, order.line))
-        else:
-            commit(book, got[0], got[1])
-    return out
+    return greedy_insert(net, book, states, orders)
 
 
 @strategy("seed", "the seed's rule: the drone free first plans alone, and waits its turn at pads")

@@ -433,25 +433,44 @@ def _wait_turn(book: Book, did: str, leg: Leg,
 def move_away(net: FleetNetwork, book: Book, state: DroneState,
               avoid: set[str]) -> Insertion | None:
     """A move of an idle drone off the pad it stands on, to the nearest charger where it may
-    stay (none of ``avoid``): at once, or after charging to full there. None when it cannot."""
+    stay (none of ``avoid``): at once, or after charging to full there; failing those, later,
+    once a charger near is free for good (a drone on a pad without a charger, say, whose
+    nearest chargers were taken when it landed). None when it cannot."""
     prof = state.drone.profile
     rate = net.rate(state.node, prof)
     offs = [(state.t, state.soc)]
     if rate is not None and state.soc < 1.0:
         offs.append((state.t + charge_time(prof, state.soc, 1.0, rate), 1.0))
+    targets = [node for node in net.nearest(state.node)[:40]
+               if node not in avoid and net.rate(node, prof) is not None]  # not to be stranded
     for t_off, soc in offs:
-        for k, node in enumerate(net.nearest(state.node)):
-            if k >= 40:
-                break
-            if node in avoid or net.rate(node, prof) is None:
-                continue  # a charger, so as not to be stranded
-            leg = direct_leg(net, prof, state.node, node, t_off, soc, 0.0)
-            if leg is not None and book.free_from(node, leg.touchdown_s, state.drone.id):
-                return Insertion(drone=state.drone.id, order=None, legs=(), move=leg,
-                                 lift_off=t_off, landings=(),
-                                 end=Landing(node, leg.touchdown_s, FOREVER),
-                                 end_soc=leg.soc_landed)
+        for node in targets:
+            got = _move(net, book, state, node, t_off, soc)
+            if got is not None:
+                return got
+    for node in targets:
+        flight = net.dist(state.node, node) / prof.speed_mps
+        ends = sorted({e.t1 for e in book.on(node) if e.drone != state.drone.id})
+        if not ends or ends[-1] >= FOREVER:
+            continue  # someone stays there for good
+        for t1 in ends[-3:]:
+            t_off = max(t1 - flight, state.t)
+            got = _move(net, book, state, node, t_off, min(state.soc_at(net, t_off), 1.0))
+            if got is not None:
+                return got
     return None
+
+
+def _move(net: FleetNetwork, book: Book, state: DroneState, node: str, t_off: float,
+          soc: float) -> Insertion | None:
+    """The direct move of ``state``'s drone to ``node`` lifting off at ``t_off`` with ``soc``,
+    when it gets there and ``node`` is free for good from its touchdown."""
+    leg = direct_leg(net, state.drone.profile, state.node, node, t_off, soc, 0.0)
+    if leg is None or not book.free_from(node, leg.touchdown_s, state.drone.id):
+        return None
+    return Insertion(drone=state.drone.id, order=None, legs=(), move=leg, lift_off=t_off,
+                     landings=(), end=Landing(node, leg.touchdown_s, FOREVER),
+                     end_soc=leg.soc_landed)
 
 
 def commit(book: Book, state: DroneState, ins: Insertion) -> None:

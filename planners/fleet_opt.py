@@ -13,6 +13,12 @@ with cvxpy and HiGHS: as many orders as possible, then the least total delivery 
 chosen pairs are inserted in ready order; an insertion that the ones before it made impossible
 is priced again next round. An order that no drone can serve in a round is tried once more
 after the batch (the others' moves may have freed its pads), and rejected if it still fails.
+
+Greedy's plan of the batch is the warm start: it is made on a fork of the book, and kept
+instead of the rounds' when it delivers more of the batch, or as many in less total time.
+Rounds of one order per drone can leave an order that greedy insertion serves (the drones
+moved off its pads in another order; a drone the rounds gave a later order to first), so the
+batch never delivers fewer of its orders than greedy would from the same start.
 """
 
 from __future__ import annotations
@@ -30,53 +36,72 @@ from planners.fleet_legs import (
     lower_bound,
 )
 from planners.fleet_model import Order, Rejection
-from planners.fleet_strategy import best_insertion, evict, strategy
+from planners.fleet_strategy import (
+    adopt,
+    best_insertion,
+    evict,
+    fork,
+    greedy_insert,
+    score,
+    strategy,
+)
 from planners.reservations import Book
 
 BATCH = 50
-CHOICES = 8  # drones priced per order: the ones that would deliver it first
+CHOICES = 4  # drones priced per order: the ones that would deliver it first
 WINDOW = 0.5  # a round looks at half as many orders as there are drones
 
 
 def _assign(cost: np.ndarray) -> list[tuple[int, int]]:
     """The (drone, order) pairs of the round's integer program (finite costs only)."""
     import cvxpy as cp
+    import scipy.sparse as sp
 
-    ok = np.isfinite(cost)
-    pairs = [(int(d), int(o)) for d, o in zip(*np.nonzero(ok), strict=True)]
-    if not pairs:
+    d_idx, o_idx = np.nonzero(np.isfinite(cost))
+    if not len(d_idx):
         return []
-    c = np.array([cost[d, o] for d, o in pairs])
-    big = float(c.max()) * len(pairs) + 1.0
-    x = cp.Variable(len(pairs), boolean=True)
-    cons = []
-    for axis in (0, 1):
-        groups: dict[int, list[int]] = {}
-        for k, p in enumerate(pairs):
-            groups.setdefault(p[axis], []).append(k)
-        for ks in groups.values():
-            if len(ks) > 1:
-                cons.append(cp.sum(x[ks]) <= 1)
-    prob = cp.Problem(cp.Minimize((c - big) @ x), cons)
+    c = cost[d_idx, o_idx]
+    n = len(c)
+    big = float(c.max()) * n + 1.0
+    cols = np.arange(n)
+    # One row per drone and one per order over the pairs: two sparse constraints, which cvxpy
+    # compiles far faster than a constraint per drone and per order.
+    per_drone = sp.csr_matrix((np.ones(n), (d_idx, cols)), shape=(cost.shape[0], n))
+    per_order = sp.csr_matrix((np.ones(n), (o_idx, cols)), shape=(cost.shape[1], n))
+    x = cp.Variable(n, boolean=True)
+    prob = cp.Problem(cp.Minimize((c - big) @ x), [per_drone @ x <= 1, per_order @ x <= 1])
     prob.solve(solver=cp.HIGHS)
     if x.value is None:
         msg = f"assignment program ended {prob.status}"
         raise RuntimeError(msg)
-    return [pairs[k] for k in np.flatnonzero(x.value > 0.5)]
+    return [(int(d_idx[k]), int(o_idx[k])) for k in np.flatnonzero(x.value > 0.5)]
 
 
-def _priced(net: FleetNetwork, book: Book, states: list[DroneState],
-            order: Order) -> list[tuple[int, Insertion]]:
-    """The ``CHOICES`` drones that would deliver ``order`` first, with their insertions
-    (tried by lower bound; a drone whose bound is no earlier than the last of them is not)."""
+Memo = dict[tuple[int, str], tuple[tuple[str, float, int], Insertion | str, int]]
+
+
+def _priced(net: FleetNetwork, book: Book, states: list[DroneState], order: Order,
+            memo: Memo) -> list[tuple[int, Insertion, int]]:
+    """The ``CHOICES`` drones that would deliver ``order`` first, with their insertions and
+    the book version each was priced at (tried by lower bound; a drone whose bound is no
+    earlier than the last of them is not). A drone whose schedule has not grown since it was
+    last priced for ``order`` keeps that price (``memo``): the others' commits rarely change
+    it, and a pair is priced again before it is committed on a changed book."""
     ranked = sorted(range(len(states)), key=lambda d: lower_bound(net, states[d], order))
-    out: list[tuple[int, Insertion]] = []
+    out: list[tuple[int, Insertion, int]] = []
     for d in ranked:
-        if len(out) >= CHOICES and lower_bound(net, states[d], order) >= out[-1][1].touchdown_s:
+        st = states[d]
+        if len(out) >= CHOICES and lower_bound(net, st, order) >= out[-1][1].touchdown_s:
             break
-        got = insertion(net, book, states[d], order)
+        sig = (st.node, st.t, len(st.assignments))
+        seen = memo.get((d, order.id))
+        if seen is not None and seen[0] == sig:
+            got, version = seen[1], seen[2]
+        else:
+            got, version = insertion(net, book, st, order), book.version
+            memo[d, order.id] = (sig, got, version)
         if isinstance(got, Insertion):
-            out.append((d, got))
+            out.append((d, got, version))
             out.sort(key=lambda p: p[1].touchdown_s)
             del out[CHOICES:]
     return out
@@ -86,58 +111,70 @@ def _priced(net: FleetNetwork, book: Book, states: list[DroneState],
 def batch(net: FleetNetwork, book: Book, states: list[DroneState],
           orders: list[Order]) -> list[Rejection]:
     out: list[Rejection] = []
-    width = max(1, math.ceil(WINDOW * len(states)))
     for start in range(0, len(orders), BATCH):
-        open_ = list(orders[start:start + BATCH])
-        later: list[Order] = []
-        while open_:
-            window = open_[:width]
-            cost = np.full((len(states), len(window)), np.inf)
-            found: dict[tuple[int, int], Insertion] = {}
-            for o, order in enumerate(window):
-                for d, ins in _priced(net, book, states, order):
-                    cost[d, o] = ins.delivery_s
-                    found[d, o] = ins
-            stuck = [window[o] for o in range(len(window)) if not np.isfinite(cost[:, o]).any()]
-            for order in stuck:
-                open_.remove(order)
-            chosen = sorted(_assign(cost), key=lambda p: (window[p[1]].ready_s, window[p[1]].line))
-            priced = book.version
-            for d, o in chosen:
-                st, order = states[d], window[o]
-                # The first pair goes in as priced; the book has changed for the others, so
-                # they are priced again, and given to the best drone now if that drone is late.
-                got: Insertion | tuple[DroneState, Insertion] | str = found[d, o]
-                if book.version != priced:
-                    again = insertion(net, book, st, order)
-                    if isinstance(again, str) or again.touchdown_s > found[d, o].touchdown_s + 1.0:
-                        got = best_insertion(net, book, states, order)
-                        if (isinstance(again, Insertion) and not isinstance(got, str)
-                                and again.touchdown_s <= got[1].touchdown_s):
-                            got = again
-                    else:
+        part = orders[start:start + BATCH]
+        gbook, gstates = fork(book, states)
+        warm = greedy_insert(net, gbook, gstates, part)
+        rejected = _rounds(net, book, states, part)
+        (n_ip, t_ip), (n_g, t_g) = score(states, part), score(gstates, part)
+        if n_g > n_ip or (n_g == n_ip and t_g < t_ip - 1e-6):
+            adopt(book, states, gbook, gstates)
+            rejected = warm
+        out += rejected
+    return out
+
+
+def _rounds(net: FleetNetwork, book: Book, states: list[DroneState],
+            part: list[Order]) -> list[Rejection]:
+    """Assignment rounds over one batch (the module docstring); the orders rejected."""
+    out: list[Rejection] = []
+    width = max(1, math.ceil(WINDOW * len(states)))
+    open_ = list(part)
+    later: list[Order] = []
+    memo: Memo = {}
+    while open_:
+        window = open_[:width]
+        cost = np.full((len(states), len(window)), np.inf)
+        found: dict[tuple[int, int], Insertion] = {}
+        at: dict[tuple[int, int], int] = {}
+        for o, order in enumerate(window):
+            for d, ins, version in _priced(net, book, states, order, memo):
+                cost[d, o] = ins.delivery_s
+                found[d, o] = ins
+                at[d, o] = version
+        stuck = [window[o] for o in range(len(window)) if not np.isfinite(cost[:, o]).any()]
+        for order in stuck:
+            open_.remove(order)
+        chosen = sorted(_assign(cost), key=lambda p: (window[p[1]].ready_s, window[p[1]].line))
+        for d, o in chosen:
+            st, order = states[d], window[o]
+            # A pair priced on the book as it is goes in as priced; on a book changed since
+            # (the pairs before it, a price kept from an earlier round) it is priced again,
+            # and given to the best drone now if that drone is late.
+            got: Insertion | tuple[DroneState, Insertion] | str = found[d, o]
+            if book.version != at[d, o]:
+                again = insertion(net, book, st, order)
+                if isinstance(again, str) or again.touchdown_s > found[d, o].touchdown_s + 1.0:
+                    got = best_insertion(net, book, states, order)
+                    if (isinstance(again, Insertion) and not isinstance(got, str)
+                            and again.touchdown_s <= got[1].touchdown_s):
                         got = again
-                if isinstance(got, Insertion):
-                    commit(book, st, got)
-                    open_.remove(order)
-                elif not isinstance(got, str):
-                    commit(book, *got)
-                    open_.remove(order)
-            # Orders that no drone could serve this round: once more now, then after the batch.
-            for order in stuck:
-                best = best_insertion(net, book, states, order)
-                if isinstance(best, str) and evict(net, book, states, order):
-                    best = best_insertion(net, book, states, order)
-                if isinstance(best, str):
-                    later.append(order)
                 else:
-                    commit(book, *best)
-        for order in sorted(later, key=lambda o: (o.ready_s, o.line)):
+                    got = again
+            if isinstance(got, Insertion):
+                commit(book, st, got)
+                open_.remove(order)
+            elif not isinstance(got, str):
+                commit(book, *got)
+                open_.remove(order)
+        # Orders that no drone could serve this round: once more now, then after the batch.
+        for order in stuck:
             best = best_insertion(net, book, states, order)
             if isinstance(best, str) and evict(net, book, states, order):
                 best = best_insertion(net, book, states, order)
             if isinstance(best, str):
-                out.append(Rejection(order.id, best, order.line))
+                later.append(order)
             else:
                 commit(book, *best)
+    out += greedy_insert(net, book, states, sorted(later, key=lambda o: (o.ready_s, o.line)))
     return out

@@ -1,11 +1,15 @@
-"""What every fleet strategy shares: the registry of strategies and the two moves they are
-built from, the best insertion of an order over the drones and the eviction of idle drones
-from an order's pads. ``planners.fleet`` (greedy, seed) and ``planners.fleet_opt`` (batch)
+"""What every fleet strategy shares: the registry of strategies and the moves they are built
+from, the best insertion of an order over the drones, the eviction of idle drones from an
+order's pads, greedy insertion of a run of orders, and forks of the book and the drones to
+try a plan on before keeping it.
+
+``planners.fleet`` (greedy, seed) and ``planners.fleet_opt`` (batch)
 both register here, so neither imports the other's strategies."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from planners.fleet_legs import (
@@ -18,7 +22,7 @@ from planners.fleet_legs import (
     move_away,
 )
 from planners.fleet_model import Order, Rejection
-from planners.reservations import Book
+from planners.reservations import Book, Entry
 
 Strategy = Callable[[FleetNetwork, Book, list[DroneState], list[Order]], list[Rejection]]
 
@@ -82,3 +86,53 @@ def best_insertion(net: FleetNetwork, book: Book, states: list[DroneState],
     if best is None:
         return "no drone can serve it (" + "; ".join(why[:2]) + ")"
     return best
+
+
+def greedy_insert(net: FleetNetwork, book: Book, states: list[DroneState],
+                  orders: Sequence[Order]) -> list[Rejection]:
+    """Each order in turn to the drone that delivers it first (idle drones on its pads moved
+    off when none can); the orders no drone can serve, with their reasons."""
+    out: list[Rejection] = []
+    for order in orders:
+        got = best_insertion(net, book, states, order)
+        if isinstance(got, str) and evict(net, book, states, order):
+            got = best_insertion(net, book, states, order)
+        if isinstance(got, str):
+            out.append(Rejection(order.id, got, order.line))
+        else:
+            commit(book, got[0], got[1])
+    return out
+
+
+def fork(book: Book, states: list[DroneState]) -> tuple[Book, list[DroneState]]:
+    """Copies of ``book`` and ``states`` (each drone's open stay the copy's entry) to try a
+    plan on; ``adopt`` keeps one."""
+    copy, entries = book.fork()
+    return copy, [dataclasses.replace(st, tail=entries[id(st.tail)],
+                                      assignments=list(st.assignments)) for st in states]
+
+
+def adopt(book: Book, states: list[DroneState], fbook: Book,
+          fstates: list[DroneState]) -> None:
+    """Make the fork ``fbook``/``fstates`` the plan: its entries and drones replace them."""
+    book.adopt(fbook)
+    for st, f in zip(states, fstates, strict=True):
+        st.node, st.t, st.soc, st.tail = f.node, f.t, f.soc, f.tail
+        st.assignments = f.assignments
+
+
+def score(states: list[DroneState], orders: Sequence[Order]) -> tuple[int, float]:
+    """How well ``orders`` were served, to compare two plans of them: the number delivered
+    (more is better) and their total delivery time (less is better)."""
+    ready = {o.id: o.ready_s for o in orders}
+    n, total = 0, 0.0
+    for st in states:
+        for oid, legs in st.assignments:
+            if oid in ready:
+                n += 1
+                total += legs[-1].touchdown_s - ready[oid]
+    return n, total
+
+
+__all__ = ["Entry", "StrategyInfo", "adopt", "best_insertion", "evict", "fork",
+           "greedy_insert", "registered", "score", "strategy"]

@@ -11,8 +11,13 @@ full (``full_windows``), so a back-end plans around the other drones without kno
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
+
+# Book versions are unique over every book (forks included): a planner view cached for one
+# version can never be taken for another book's state.
+_VERSIONS = itertools.count(1)
 
 FOREVER = 1e7  # "until the end": finite, so that every back-end's arithmetic stays finite
 EPS = 1e-3  # a touchdown and lift-off at the same instant still needs a free slot then
@@ -35,23 +40,44 @@ class Book:
     slots: Mapping[str, int]
     busy: Mapping[str, tuple[tuple[float, float], ...]]
     _by_pad: dict[str, list[Entry]] = field(default_factory=dict)
-    version: int = 0  # bumped on every change: planner views cache on it
+    version: int = field(default_factory=lambda: next(_VERSIONS))  # new on every change:
+    # planner views cache on it
+
+    def touch(self) -> None:
+        """Mark the book changed (an entry edited in place)."""
+        self.version = next(_VERSIONS)
+
+    def fork(self) -> tuple[Book, dict[int, Entry]]:
+        """A copy to try plans on, and ``id(entry) -> its copy`` for every entry."""
+        copies: dict[int, Entry] = {}
+        by_pad: dict[str, list[Entry]] = {}
+        for pad, entries in self._by_pad.items():
+            out = by_pad[pad] = []
+            for e in entries:
+                c = copies[id(e)] = Entry(e.pad, e.drone, e.t0, e.t1)
+                out.append(c)
+        return Book(slots=self.slots, busy=self.busy, _by_pad=by_pad), copies
+
+    def adopt(self, other: Book) -> None:
+        """Take ``other``'s entries (a fork that was kept) as this book's."""
+        self._by_pad = other._by_pad
+        self.touch()
 
     def add(self, pad: str, drone: str, t0: float, t1: float) -> Entry:
         """Reserve ``pad`` for ``drone`` over [t0, t1)."""
         e = Entry(pad, drone, t0, t1)
         self._by_pad.setdefault(pad, []).append(e)
-        self.version += 1
+        self.touch()
         return e
 
     def cut(self, entry: Entry, t1: float) -> None:
         """End ``entry`` at ``t1`` (a stay that was open-ended now ends at a lift-off)."""
         entry.t1 = t1
-        self.version += 1
+        self.touch()
 
     def remove(self, entry: Entry) -> None:
         self._by_pad[entry.pad].remove(entry)
-        self.version += 1
+        self.touch()
 
     def entries(self) -> Iterator[Entry]:
         for pad in sorted(self._by_pad):
