@@ -35,6 +35,18 @@ class DroneBookings:
     stops: list[list[Entry]]
 
 
+@dataclass(slots=True)
+class Suspended:
+    """A drone's bookings from leg ``k`` on, taken out of the book (``LiveBook.suspend``)."""
+
+    drone: str
+    k: int
+    stay_t1: float
+    stays: list[Entry]
+    stops: list[list[Entry]]
+    entries: list[Entry]
+
+
 class LiveBook:
     """The reservation book of a flying fleet; ``log`` receives every change as a record."""
 
@@ -149,6 +161,86 @@ class LiveBook:
             e = self.book.add(node, did, t, FOREVER)
             b.stays[k + 1:] = [e]
             self._record("booked", did, why, [e])
+
+    def holds(self, did: str, k: int, node: str, until: float, why: str) -> list[str]:
+        """Drone ``did``, in the air on leg ``k``, holds over ``node`` (a stop or its
+        destination, taken now) until ``until``: that landing is booked from then."""
+        b = self.drones[did]
+        e = next((x for x in b.stops[k] if x.pad == node and x in self.book.on(node)), None)
+        if e is None and b.stays[k + 1].pad == node:
+            e = b.stays[k + 1]
+        if e is None or e.t0 >= until - 1e-6:
+            return []
+        late = until - e.t0
+        e.t0 = until
+        e.t1 = max(e.t1 + (late if e is not b.stays[k + 1] else 0.0), until)
+        self.book.touch()
+        self._record("moved", did, why, [e])
+        return self.clashes([e], did)
+
+    def replace_leg(self, did: str, k: int, leg: Leg, why: str) -> list[str]:
+        """Leg ``k`` of ``did``, not flown yet, is planned anew (``leg``): its stops and its
+        touchdown follow the new plan (and the stay before it ends at its lift-off)."""
+        b = self.drones[did]
+        for e in list(b.stops[k]):
+            if e in self.book.on(e.pad):
+                self.book.remove(e)
+        b.stops[k] = [self.book.add(s.node, did, s.arrive_s, s.depart_s)
+                      for s in leg.plan.stops]
+        b.stays[k].t1 = max(b.stays[k].t1, leg.depart_s)
+        arrive = b.stays[k + 1]
+        arrive.t0 = leg.touchdown_s
+        arrive.t1 = max(arrive.t1, arrive.t0)
+        self.book.touch()
+        self._record("replanned", did, why, [b.stays[k], *b.stops[k], arrive])
+        return self.clashes([*b.stops[k], arrive], did)
+
+    def suspend(self, did: str, k: int) -> Suspended:
+        """Take ``did``'s bookings from leg ``k`` on out of the book, as if it stayed where it
+        stands for good (to price giving its order to another drone); ``resume`` puts them
+        back, ``drop`` makes it so."""
+        b = self.drones[did]
+        gone = [e for e in [*(x for st in b.stops[k:] for x in st), *b.stays[k + 1:]]
+                if e in self.book.on(e.pad)]
+        for e in gone:
+            self.book.remove(e)
+        keep = Suspended(did, k, b.stays[k].t1, list(b.stays), [list(x) for x in b.stops], gone)
+        self.book.cut(b.stays[k], FOREVER)
+        return keep
+
+    def resume(self, s: Suspended) -> None:
+        """Undo ``suspend``: the bookings are back as they were."""
+        b = self.drones[s.drone]
+        for e in s.entries:
+            self.book.put(e)
+        b.stays, b.stops = s.stays, s.stops
+        self.book.cut(b.stays[s.k], s.stay_t1)
+
+    def drop(self, s: Suspended, why: str) -> None:
+        """Make ``suspend`` final: the drone's legs from ``s.k`` on are gone (given away)."""
+        b = self.drones[s.drone]
+        b.stays = b.stays[:s.k + 1]
+        b.stops = b.stops[:s.k]
+        if s.entries:
+            self._record("cancelled", s.drone, why, s.entries)
+        self._record("moved", s.drone, why, [b.stays[s.k]])
+
+    def extend(self, did: str, legs: Sequence[Leg], why: str) -> list[str]:
+        """Drone ``did``, standing after its last leg, is given ``legs`` to fly next: its
+        last stay ends at the first lift-off, and each leg's stops and touchdown are booked
+        (the last stay for good)."""
+        b = self.drones[did]
+        self.book.cut(b.stays[-1], legs[0].depart_s)
+        new: list[Entry] = [b.stays[-1]]
+        for j, leg in enumerate(legs):
+            stops = [self.book.add(s.node, did, s.arrive_s, s.depart_s)
+                     for s in leg.plan.stops]
+            nxt = legs[j + 1].depart_s if j + 1 < len(legs) else FOREVER
+            b.stops.append(stops)
+            b.stays.append(self.book.add(leg.destination, did, leg.touchdown_s, nxt))
+            new += [*stops, b.stays[-1]]
+        self._record("booked", did, why, new)
+        return self.clashes(new, did)
 
     # -- questions -------------------------------------------------------------------------
     def fits(self, did: str, landings: Sequence[tuple[str, float, float]]) -> bool:

@@ -23,160 +23,45 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from gcs.events import Aborted, Delivered, Event, LegStarted, Replanned, StopReached
+from gcs.events import Aborted, BusyPad, Delivered, Event, LegStarted, Replanned, StopReached
+from gcs.fleet_dispatch import GUARD_S, FleetCtx, give_away, landings, replan_before
 from gcs.fleet_live import Flown, LiveBook, schedules
+from gcs.fleet_results import DroneRun, FleetRun, LegFlown
 from gcs.flightlog import FlightLog
 from links.vehicle import Vehicle
 from planners.fleet_legs import shifted
-from planners.fleet_model import Drone, FleetPlan, Leg
+from planners.fleet_model import Drone, FleetPlan, Leg, Order
 from planners.plan import Request
 
+__all__ = ["DroneRun", "FleetRun", "LegFlown", "fly_fleet", "in_process", "open_vehicles",
+           "planning_drones", "run_fleet"]
+
+Hold = float | tuple[float, float]  # held until t; or (known at, held until)
+
 LATE_TOL_S = 0.5  # a lift-off later than this against its booking moves the bookings
-# A flown touchdown comes up to about a second before the plan's, and a lift-off from a
-# charging stop a few seconds after it (the runner charges by the reported SoC): a drone
-# checking its landings before it lifts off keeps this much clear before each.
-GUARD_S = 5.0
 SOC_TOL = 0.02  # a lift-off SoC this far below the plan's is charged up first, on a charger
 MAX_CHARGE_WAIT_S = 1800.0
 
 
-@dataclass(frozen=True, slots=True)
-class LegFlown:
-    """One leg as flown against its plan."""
-
-    order: str | None
-    source: str
-    destination: str
-    planned_depart_s: float
-    depart_s: float
-    planned_touchdown_s: float
-    touchdown_s: float | None  # None: not reached
-    outcome: str  # delivered (the leg's end reached), aborted, link-lost, not-flown
-    reason: str
-    replans: int
-    waited_s: float  # how long it waited its turn before lifting off
-
-    def to_json(self) -> dict[str, Any]:
-        return {"order": self.order, "source": self.source, "destination": self.destination,
-                "planned_depart_s": round(self.planned_depart_s, 3),
-                "depart_s": round(self.depart_s, 3),
-                "planned_touchdown_s": round(self.planned_touchdown_s, 3),
-                "touchdown_s": None if self.touchdown_s is None else round(self.touchdown_s, 3),
-                "outcome": self.outcome, "reason": self.reason, "replans": self.replans,
-                "waited_s": round(self.waited_s, 3)}
-
-
-@dataclass
-class DroneRun:
-    """One drone's run: its legs as flown and its flight log."""
-
-    drone: str
-    legs: list[LegFlown] = field(default_factory=list)
-    log: Path | None = None
-
-    @property
-    def ok(self) -> bool:
-        return all(g.outcome == "delivered" for g in self.legs)
-
-    def to_json(self) -> dict[str, Any]:
-        return {"drone": self.drone, "ok": self.ok, "flight_log": str(self.log or ""),
-                "legs": [g.to_json() for g in self.legs]}
-
-
-@dataclass
-class FleetRun:
-    """What a fleet run returns: per-drone runs, the flown landed intervals and the checks."""
-
-    drones: list[DroneRun]
-    flown: Flown
-    conflicts: list[dict[str, Any]]
-    assigned: list[str]  # orders the plan assigned
-    delivered: list[str]  # of those, delivered as flown
-    replanned: list[str]  # drones that replanned (waited their turn or replanned in flight)
-    reservation_changes: int
-    fleet_log: Path | None = None
-
-    @property
-    def touchdown_error_s(self) -> list[float]:
-        """Flown minus planned touchdown of every leg flown to its end."""
-        return [g.touchdown_s - g.planned_touchdown_s for d in self.drones for g in d.legs
-                if g.touchdown_s is not None]
-
-    @property
-    def aborted(self) -> bool:
-        return any(not d.ok for d in self.drones)
-
-    def summary(self) -> dict[str, Any]:
-        """The ``skyway fleet run --json`` object."""
-        err = self.touchdown_error_s
-        return {
-            "orders_assigned": len(self.assigned), "delivered": len(self.delivered),
-            "undelivered": sorted(set(self.assigned) - set(self.delivered)),
-            "legs": sum(len(d.legs) for d in self.drones), "touchdowns": len(err),
-            "touchdown_late_mean_s": round(sum(err) / len(err), 3) if err else 0.0,
-            "touchdown_late_max_s": round(max(err), 3) if err else 0.0,
-            "touchdown_early_max_s": round(-min(err), 3) if err else 0.0,
-            "conflicts": len(self.conflicts), "conflict_list": self.conflicts[:20],
-            "replanned": self.replanned, "reservation_changes": self.reservation_changes,
-            "landed": [iv.to_json() for iv in self.flown.intervals],
-            "drones": [d.to_json() for d in self.drones],
-            "fleet_log": str(self.fleet_log or ""),
-        }
-
-
-@dataclass
-class _Ctx:
-    """What every drone's task shares."""
-
-    graph: Any
-    planner: str
-    book: LiveBook
-    flown: Flown
-    now: Callable[[], float]
-    log: Callable[[dict[str, Any]], None]
-    runners: dict[str, Any] = field(default_factory=dict)  # drone -> runner in the air
-    leg_of: dict[str, int] = field(default_factory=dict)
-    replanned: set[str] = field(default_factory=set)
-    changes: int = 0
-    options: Any = None
-    coordinate: bool = True
-    time_scale: float = 1.0  # fleet seconds per loop second
-
-    def notify(self, others: list[str], why: str) -> None:
-        """Tell the drones whose bookings clash now: one in the air gets the pad busy."""
-        if not self.coordinate:
-            return
-        for did in others:
-            self.replanned.add(did)
-            self.log({"kind": "clash", "drone": did, "why": why, "t": round(self.now(), 3)})
-            runner = self.runners.get(did)
-            if runner is None:
-                continue  # it checks its landings again before it lifts off
-            k = self.leg_of[did]
-            bk = self.book.drones[did]
-            for e in [*bk.stops[k], bk.stays[k + 1]]:
-                if not self.book.book.fits(e.pad, e.t0, e.t1, did):
-                    windows = [w for w in self.book.book.full_windows(e.pad, did)
-                               if w[1] > self.now()]
-                    for w0, w1 in windows[:3]:
-                        runner.mark_busy(e.pad, (max(w0, self.now()), min(w1, 1e7)))
-
-
 async def fly_fleet(
     graph: Any, drones: list[Drone], fp: FleetPlan, vehicles: Mapping[str, Vehicle], *,
-    planner: str = "mixed", hold: Mapping[str, float] | None = None,
+    planner: str = "mixed", hold: Mapping[str, Hold] | None = None,
     flights: Path | None = None, fleet_log: FlightLog | None = None,
     time_scale: float = 1.0, connect_timeout_s: float = 10.0, coordinate: bool = True,
+    orders: Sequence[Order] = (),
 ) -> FleetRun:
     """Fly ``fp`` with one vehicle per drone (connected here, closed at the end).
 
     ``hold``: drone id -> the fleet time before which that drone cannot lift off (it is
-    late: a later ready than planned). ``flights``: where each drone's flight log goes
+    late: a later ready than planned), known from the start; or (known at, held until):
+    it turns late at that fleet time (a fault found on the pad, say), when the others may
+    already be in the air. ``orders``: the orders as read (their ready times and deadlines
+    price a reassignment; without them, the plan's legs tell them). ``flights``: where each
+    drone's flight log goes
     (None: no logs). ``time_scale``: vehicle seconds per loop second (1 on a virtual loop).
     ``coordinate`` False: each drone flies its plan as given, whatever the others do (a
     baseline, to see the conflicts that moving the bookings avoids).
@@ -201,22 +86,29 @@ async def fly_fleet(
             if d.get("pad") and d["pad"].busy}
     starts = {d.id: (d.start, d.ready_s) for d in drones}
     book = LiveBook(fp, slots, busy, starts, log=lambda r: log(r))
-    ctx = _Ctx(graph=graph, planner=planner, book=book, flown=Flown(), now=now, log=log,
-               options=RunnerOptions(), coordinate=coordinate, time_scale=time_scale)
+    legs = schedules(fp)
+    ctx = FleetCtx(graph=graph, planner=planner, book=book, flown=Flown(), now=now, log=log,
+               options=RunnerOptions(), coordinate=coordinate, time_scale=time_scale,
+               sched={d.id: list(legs.get(d.id, [])) for d in drones},
+               plan_drones={d.id: d for d in planning_drones(drones)}, vehicles=vehicles,
+               orders={o.id: o for o in orders}, wake={d.id: asyncio.Event() for d in drones})
     log({"kind": "fleet_start", "strategy": fp.strategy, "drones": [d.id for d in drones]})
     for a in fp.assignments:
         log({"kind": "assignment", "order": a.order, "drone": a.drone,
              "legs": [{"source": g.source, "destination": g.destination,
                        "depart_s": g.depart_s, "touchdown_s": g.touchdown_s} for g in a.legs]})
-    legs = schedules(fp)
     for d in drones:
         ctx.flown.land(d.id, d.start, d.ready_s)
     hold = dict(hold or {})
+    late = [asyncio.ensure_future(_late_at(ctx, did, *h)) for did, h in hold.items()
+            if isinstance(h, tuple)]
     try:
         runs = await asyncio.gather(*(
-            _fly_drone(ctx, d, legs.get(d.id, []), vehicles[d.id], hold.get(d.id), flights)
+            _fly_drone(ctx, d, vehicles[d.id], _at_start(hold.get(d.id)), flights)
             for d in drones))
     finally:
+        for task in late:
+            task.cancel()
         for v in vehicles.values():
             await v.close()
     ctx.flown.close()
@@ -224,11 +116,12 @@ async def fly_fleet(
     assigned = [a.order for a in fp.assignments if a.order is not None]
     delivered = [g.order for r in runs for g in r.legs
                  if g.order is not None and g.outcome == "delivered"
-                 and _is_last_leg(legs[r.drone], g)]
+                 and _is_last_leg(ctx.sched[r.drone], g)]
     out = FleetRun(drones=list(runs), flown=ctx.flown, conflicts=conflicts, assigned=assigned,
                    delivered=delivered, replanned=sorted(ctx.replanned),
                    reservation_changes=ctx.changes,
-                   fleet_log=fleet_log.path if fleet_log is not None else None)
+                   fleet_log=fleet_log.path if fleet_log is not None else None,
+                   reassigned=ctx.reassigned)
     log({"kind": "summary", **{k: v for k, v in out.summary().items()
                                if k not in ("landed", "drones")}})
     return out
@@ -239,22 +132,7 @@ def _is_last_leg(legs: list[tuple[str | None, Leg]], g: LegFlown) -> bool:
     return bool(mine) and mine[-1].destination == g.destination
 
 
-def _landings(leg: Leg, stay_t1: float) -> list[tuple[str, float, float]]:
-    """Where a leg lands: its stops, and its touchdown until ``stay_t1`` (its next lift-off).
-
-    Each from ``GUARD_S`` before, and, after a charging stop, from as much earlier as that
-    charging lasts: a drone that lifts off with more SoC than planned charges less on the
-    way and lands early."""
-    out = []
-    early = GUARD_S
-    for s in leg.plan.stops:
-        out.append((s.node, s.arrive_s - early, s.depart_s))
-        early += s.charge_s
-    out.append((leg.destination, leg.touchdown_s - early, max(stay_t1, leg.touchdown_s)))
-    return out
-
-
-def _inbound(ctx: _Ctx, did: str, pad: str) -> float:
+def _inbound(ctx: FleetCtx, did: str, pad: str) -> float:
     """The latest time ``did`` may stay on ``pad`` for a want of its own (charging): until
     ``GUARD_S`` before a drone in the air is booked to land there (it cannot wait its turn)."""
     t = ctx.now()
@@ -272,7 +150,7 @@ def _inbound(ctx: _Ctx, did: str, pad: str) -> float:
     return max(min(times), t) if times else math.inf
 
 
-def _deficit_s(ctx: _Ctx, drone: Drone, leg: Leg, vehicle: Vehicle) -> float:
+def _deficit_s(ctx: FleetCtx, drone: Drone, leg: Leg, vehicle: Vehicle) -> float:
     """Seconds of charging on ``leg``'s source until the vehicle has the SoC ``leg`` was
     planned to lift off with (0: it has it, or the pad does not charge)."""
     from planners.energy import charge_time
@@ -286,7 +164,7 @@ def _deficit_s(ctx: _Ctx, drone: Drone, leg: Leg, vehicle: Vehicle) -> float:
     return charge_time(drone.profile, tel.soc, leg.soc, rate)
 
 
-async def _charge_deficit(ctx: _Ctx, did: str, leg: Leg, vehicle: Vehicle) -> float:
+async def _charge_deficit(ctx: FleetCtx, did: str, leg: Leg, vehicle: Vehicle) -> float:
     """On a charger, wait until the vehicle has the SoC the leg was planned to lift off with
     (the legs before cost a little more than planned: lift-off, landing, turns); the seconds
     waited. Elsewhere the leg is flown with what there is, and the runner replans if needed."""
@@ -310,7 +188,7 @@ async def _charge_deficit(ctx: _Ctx, did: str, leg: Leg, vehicle: Vehicle) -> fl
     return waited
 
 
-async def _watch_lift_off(ctx: _Ctx, did: str, vehicle: Vehicle) -> None:
+async def _watch_lift_off(ctx: FleetCtx, did: str, vehicle: Vehicle) -> None:
     """Record the moment a drone landed at a stop leaves the ground (the runner reports the
     next leg only once the climb is done)."""
     from links.vehicle import LandedState
@@ -323,37 +201,89 @@ async def _watch_lift_off(ctx: _Ctx, did: str, vehicle: Vehicle) -> None:
             return
 
 
-async def _sleep_until(ctx: _Ctx, t: float) -> None:
+async def _sleep_until(ctx: FleetCtx, t: float) -> None:
     while ctx.now() < t - 1e-9:
         await asyncio.sleep((t - ctx.now()) / ctx.time_scale)
 
 
-async def _fly_drone(ctx: _Ctx, drone: Drone, legs: list[tuple[str | None, Leg]],
-                     vehicle: Vehicle, hold: float | None, flights: Path | None) -> DroneRun:
+def _at_start(h: Hold | None) -> float | None:
+    """A hold known from the start (a number), else None."""
+    return h if isinstance(h, (int, float)) else None
+
+
+async def _late_at(ctx: FleetCtx, did: str, known: float, until: float) -> None:
+    """At fleet time ``known``, drone ``did`` turns out late: no lift-off before ``until``.
+    The stay it is on (or lands on next, in the air) stretches to then."""
+    await _sleep_until(ctx, known)
+    ctx.held[did] = max(ctx.held.get(did, 0.0), until)
+    k = ctx.leg_of[did] + 1 if did in ctx.runners else ctx.stay_of.get(did, 0)
+    ctx.log({"kind": "late", "drone": did, "until_s": round(until, 3)})
+    if k < len(ctx.book.drones[did].stays):
+        late = ctx.book.stays_until(did, k, until, f"held until {until:.1f} s")
+        ctx.notify(late, f"{did} is held until {until:.1f} s")
+
+
+async def _wait_for_work(ctx: FleetCtx, did: str, k: int) -> bool:
+    """Stand idle (another drone may give this one its order) until given a leg (True) or
+    until every drone is idle or ended (False)."""
+    ctx.idle.add(did)
+    ctx.check_done()
+    while not ctx.done.is_set() and len(ctx.sched[did]) <= k:
+        ev = ctx.wake[did]
+        ev.clear()
+        waits = [asyncio.ensure_future(ev.wait()), asyncio.ensure_future(ctx.done.wait())]
+        _, pending = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+        for w in pending:
+            w.cancel()
+    ctx.idle.discard(did)
+    return len(ctx.sched[did]) > k
+
+
+async def _fly_drone(ctx: FleetCtx, drone: Drone, vehicle: Vehicle, hold: float | None,
+                     flights: Path | None) -> DroneRun:
     from gcs.flightlog import new_flight_id
 
     run = DroneRun(drone.id)
     did = drone.id
+    legs = ctx.sched[did]
     log: FlightLog | None = None
-    if flights is not None and legs:
-        log = FlightLog(flights / f"{new_flight_id(did, legs[-1][1].destination)}.jsonl")
-        run.log = log.path
-        log.write({"kind": "fleet_drone", "drone": did, "vehicle": drone.vehicle,
-                   "start": drone.start, "legs": len(legs)})
     try:
-        if hold is not None and hold > drone.ready_s and legs:
-            late = ctx.book.stays_until(did, 0, hold, f"held until {hold:.1f} s")
-            ctx.notify(late, f"{did} is held on {drone.start} until {hold:.1f} s")
-        for k, (oid, leg) in enumerate(legs):
-            res = await _fly_leg(ctx, drone, k, oid, leg, legs, vehicle, hold, log)
+        if hold is not None and hold > drone.ready_s:
+            ctx.held[did] = hold
+            if legs:
+                late = ctx.book.stays_until(did, 0, hold, f"held until {hold:.1f} s")
+                ctx.notify(late, f"{did} is held on {drone.start} until {hold:.1f} s")
+        k = 0
+        while True:
+            if k >= len(legs):
+                if not await _wait_for_work(ctx, did, k):
+                    break
+                continue
+            oid, leg = legs[k]
+            if flights is not None and log is None:
+                log = FlightLog(flights / f"{new_flight_id(did, legs[-1][1].destination)}.jsonl")
+                run.log = log.path
+                log.write({"kind": "fleet_drone", "drone": did, "vehicle": drone.vehicle,
+                           "start": drone.start, "legs": len(legs)})
+            res = await _fly_leg(ctx, drone, k, oid, leg, legs, vehicle, log)
+            if res is None:  # its order went to another drone: the legs are gone from ``legs``
+                for oid2, leg2, to in ctx.given.pop(did, []):
+                    run.legs.append(LegFlown(oid2, leg2.source, leg2.destination,
+                                             leg2.depart_s, math.nan, leg2.touchdown_s, None,
+                                             "reassigned", f"given to {to}", 0, 0.0))
+                continue
             run.legs.append(res)
+            k += 1
             if res.outcome != "delivered":
-                for oid2, leg2 in legs[k + 1:]:
+                for oid2, leg2 in legs[k:]:
                     run.legs.append(LegFlown(oid2, leg2.source, leg2.destination,
                                              leg2.depart_s, math.nan, leg2.touchdown_s, None,
                                              "not-flown", "an earlier leg ended", 0, 0.0))
                 break
     finally:
+        ctx.ended.add(did)
+        ctx.idle.discard(did)
+        ctx.check_done()
         if log is not None:
             log.write({"kind": "summary", "drone": did, "ok": run.ok,
                        "legs": [g.to_json() for g in run.legs]})
@@ -361,27 +291,45 @@ async def _fly_drone(ctx: _Ctx, drone: Drone, legs: list[tuple[str | None, Leg]]
     return run
 
 
-async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
-                   legs: list[tuple[str | None, Leg]], vehicle: Vehicle, hold: float | None,
-                   log: FlightLog | None) -> LegFlown:
+async def _fly_leg(ctx: FleetCtx, drone: Drone, k: int, oid: str | None, leg: Leg,
+                   legs: list[tuple[str | None, Leg]], vehicle: Vehicle,
+                   log: FlightLog | None) -> LegFlown | None:
+    """Fly leg ``k`` of ``drone``: None when its order was given to another drone first."""
     from gcs.cmd_fly import log_writer
     from gcs.runner import MissionError, MissionRunner
 
     did = drone.id
-    planned = leg
-    await _sleep_until(ctx, max(leg.depart_s, hold or 0.0))
+    planned = base = leg
+    ctx.stay_of[did] = k
+    await _sleep_until(ctx, leg.depart_s)
+    if ctx.now() < ctx.held.get(did, 0.0) - 1e-9:
+        # Held (late): an idle drone may deliver the order sooner; else wait to be ready.
+        if give_away(ctx, did, k, ctx.held[did]):
+            return None
+        while ctx.now() < ctx.held.get(did, 0.0) - 1e-9:
+            await _sleep_until(ctx, ctx.held[did])
     # Lift off late (held, or landed late): the leg is flown from now, and before lifting off
-    # the drone waits its turn while a pad it would land on is taken by another's booking.
+    # the drone checks its landings against the others' bookings: when a pad it would land
+    # on is taken then, it plans the leg anew, gives its order away, or waits its turn.
     waited = await _charge_deficit(ctx, did, leg, vehicle)
-    stay_end = legs[k + 1][1].depart_s if k + 1 < len(legs) else 1e7
     for _ in range(20):
-        delay = max(ctx.now() - leg.depart_s, 0.0)
-        cand = shifted(leg, delay) if delay > LATE_TOL_S else leg
-        turn = (ctx.book.next_free(did, _landings(cand, stay_end + max(delay, 0.0)))
+        stay_end = legs[k + 1][1].depart_s if k + 1 < len(legs) else 1e7
+        delay = max(ctx.now() - base.depart_s, 0.0)
+        cand = shifted(base, delay) if delay > LATE_TOL_S else base
+        turn = (ctx.book.next_free(did, landings(cand, stay_end + max(delay, 0.0)))
                 if ctx.coordinate else None)
         if turn is None or turn <= 1e-6:
             leg = cand
             break
+        alt = replan_before(ctx, drone, k, cand, turn, stay_end + max(delay, 0.0), vehicle)
+        if alt is not None:
+            base = alt
+            t_w = ctx.now()
+            await _sleep_until(ctx, alt.depart_s)
+            waited += ctx.now() - t_w + await _charge_deficit(ctx, did, alt, vehicle)
+            continue
+        if give_away(ctx, did, k, ctx.now() + turn):
+            return None
         waited += turn
         ctx.replanned.add(did)
         ctx.log({"kind": "wait_turn", "drone": did, "leg": k, "wait_s": round(turn, 3),
@@ -391,7 +339,7 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
         await _sleep_until(ctx, ctx.now() + turn)
     t_off = ctx.now()
     if abs(t_off - leg.depart_s) > 1e-6:
-        leg = shifted(planned, t_off - planned.depart_s)
+        leg = shifted(base, t_off - base.depart_s)
     others = ctx.book.lift_off(did, k, t_off, leg, f"lifts off leg {k} at {t_off:.1f} s")
     ctx.notify(others, f"{did} moved its bookings")
     if hasattr(vehicle, "payload_kg"):
@@ -420,6 +368,15 @@ async def _fly_leg(ctx: _Ctx, drone: Drone, k: int, oid: str | None, leg: Leg,
             ctx.notify(late, f"{did} touched down on {ev.node} at {t:.1f} s")
         elif isinstance(ev, Aborted) and ev.node is not None:
             ctx.flown.land(did, ev.node, t)
+        elif isinstance(ev, BusyPad):
+            ctx.log({"kind": "busy_pad", "drone": did, "leg": k, "node": ev.node,
+                     "action": ev.action, "until_s": round(ev.until_s, 3), "to": ev.to,
+                     "soc": round(ev.soc, 4), "soc_after": round(ev.soc_after, 4),
+                     "why": ev.reason})
+            if ev.action == "hold":
+                ctx.notify(ctx.book.holds(did, k, ev.node, ev.until_s,
+                                          f"holds over {ev.node} until {ev.until_s:.1f} s"),
+                           f"{did} holds over {ev.node}")
         elif isinstance(ev, Replanned):
             ctx.replanned.add(did)
             stops = [(s["node"], float(s["arrive_s"]), float(s["depart_s"]))
@@ -511,10 +468,10 @@ def open_vehicles(graph: Any, drones: list[Drone], *, speedup: float = 1.0,
 
 
 def run_fleet(graph: Any, drones: list[Drone], fp: FleetPlan, *, speedup: float | None,
-              planner: str = "mixed", hold: Mapping[str, float] | None = None,
+              planner: str = "mixed", hold: Mapping[str, Hold] | None = None,
               flights: Path | None = None, fleet_log: FlightLog | None = None,
               headwind: Mapping[str, float] | None = None,
-              coordinate: bool = True) -> FleetRun:
+              coordinate: bool = True, orders: Sequence[Order] = ()) -> FleetRun:
     """Fly ``fp``: all-``sim`` fleets on a virtual-time loop at ``speedup`` (None: max),
     others on an ordinary loop at ``speedup`` times real time (a number then).
 
@@ -530,7 +487,7 @@ def run_fleet(graph: Any, drones: list[Drone], fp: FleetPlan, *, speedup: float 
             v.drain_factor = factor
     coro = fly_fleet(graph, drones, fp, vehicles, planner=planner, hold=hold, flights=flights,
                      fleet_log=fleet_log, time_scale=1.0 if sims else (speedup or 1.0),
-                     coordinate=coordinate)
+                     coordinate=coordinate, orders=orders)
     if sims:
         from gcs.simtime import run_virtual
 

@@ -4,7 +4,8 @@ Orders are taken in batches of ``BATCH`` by ready time. Each round looks at the 
 orders still open in the batch (at most ``WINDOW`` times the number of drones), prices each
 order with the ``CHOICES`` drones that would deliver it first, by inserting the order at the
 end of that drone's schedule against the current reservation book (its delivery time:
-touchdown minus ready), and solves
+touchdown minus ready; drones ``SLACK_S`` later than the best, or after ``MAX_FAILS`` that
+cannot serve it, are not priced), and solves
 
     minimise   sum c[d, o] x[d, o] - M sum x[d, o]
     subject to sum_o x[d, o] <= 1  (each drone),  sum_d x[d, o] <= 1  (each order),  x binary
@@ -49,7 +50,9 @@ from planners.reservations import Book
 
 BATCH = 50
 CHOICES = 4  # drones priced per order: the ones that would deliver it first
-WINDOW = 0.5  # a round looks at half as many orders as there are drones
+WINDOW = 1.0  # a round looks at as many orders as there are drones
+SLACK_S = 300.0  # a drone that cannot touch down within this of the best priced is not priced
+MAX_FAILS = 3  # drones that cannot serve an order, tried after one that can, before giving up
 
 
 def _assign(cost: np.ndarray) -> list[tuple[int, int]]:
@@ -87,12 +90,16 @@ def _priced(net: FleetNetwork, book: Book, states: list[DroneState], order: Orde
     earlier than the last of them is not). A drone whose schedule has not grown since it was
     last priced for ``order`` keeps that price (``memo``): the others' commits rarely change
     it, and a pair is priced again before it is committed on a changed book."""
-    ranked = sorted(range(len(states)), key=lambda d: lower_bound(net, states[d], order))
+    bounds = [lower_bound(net, st, order) for st in states]
+    ranked = sorted(range(len(states)), key=lambda d: bounds[d])
     out: list[tuple[int, Insertion, int]] = []
+    fails = 0
     for d in ranked:
         st = states[d]
-        if len(out) >= CHOICES and lower_bound(net, st, order) >= out[-1][1].touchdown_s:
+        if len(out) >= CHOICES and bounds[d] >= out[-1][1].touchdown_s:
             break
+        if out and (bounds[d] > out[0][1].touchdown_s + SLACK_S or fails >= MAX_FAILS):
+            break  # the assignment would not pick it; greedy's warm start covers the rest
         sig = (st.node, st.t, len(st.assignments))
         seen = memo.get((d, order.id))
         if seen is not None and seen[0] == sig:
@@ -104,6 +111,8 @@ def _priced(net: FleetNetwork, book: Book, states: list[DroneState], order: Orde
             out.append((d, got, version))
             out.sort(key=lambda p: p[1].touchdown_s)
             del out[CHOICES:]
+        elif out:
+            fails += 1
     return out
 
 

@@ -70,6 +70,11 @@ class Book:
         self.touch()
         return e
 
+    def put(self, entry: Entry) -> None:
+        """Put back an entry taken out by ``remove``."""
+        self._by_pad.setdefault(entry.pad, []).append(entry)
+        self.touch()
+
     def cut(self, entry: Entry, t1: float) -> None:
         """End ``entry`` at ``t1`` (a stay that was open-ended now ends at a lift-off)."""
         entry.t1 = t1
