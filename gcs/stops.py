@@ -94,7 +94,7 @@ class StopHandling(Replanning):
                 await self._await_link()
             self._note(tel)
             again = self._busy_choice(node)
-            if again.action != "hold" or again.until_s > choice.until_s + 1e-6:
+            if again.action != "hold" or again.until_s > choice.until_s + 1.0:
                 self._emit_choice(again)  # the pad stays taken longer, or the SoC ran short
             choice = again
         return choice

@@ -316,3 +316,11 @@ def _slots(ivs: list[tuple[str, str, float, float]], pads: dict[str, PadInfo],
 
 def finite(x: float) -> bool:
     return math.isfinite(x)
+
+
+def check_flown(landed: list[dict[str, Any]], graph: Any) -> list[str]:
+    """Every moment a pad held more drones than its slots as flown: ``landed`` is a fleet
+    run's landed intervals (pad, drone, t0, t1; t1 None: still there at the end)."""
+    ivs = [(str(iv["pad"]), str(iv["drone"]), float(iv["t0"]),
+            math.inf if iv["t1"] is None else float(iv["t1"])) for iv in landed]
+    return _slots(ivs, pads_of(graph), "as flown")
