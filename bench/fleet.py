@@ -5,7 +5,8 @@ orders (default 500) with ready times spread over ``--hours`` (default 2), rando
 pairs, payloads of 0-5 kg, and a deadline 15 minutes after ready on a fifth of them. Each
 strategy plans the same stream; printed per strategy: delivered, mean and p95 delivery time
 (touchdown minus ready), makespan, pad utilisation, planning time per order and per batch of
-50, and the violations that the independent checker of tests/fleet_checker.py finds (it must
+50 (wall, and the process's CPU time: on a loaded machine the wall time is the CPU's share),
+and the violations that the independent checker of tests/fleet_checker.py finds (it must
 find none: no pad over its slots, no busy window met, every landed interval reserved, legs
 joined in place, time and SoC).
 
@@ -94,19 +95,21 @@ def main() -> None:
           f"({profile.name}), {count} orders over {args.hours:g} h, seed {args.seed}, "
           f"back-end {args.planner}")
     head = (f"{'strategy':<8} {'delivered':>9} {'mean s':>7} {'p95 s':>7} {'makespan s':>10} "
-            f"{'pad use':>7} {'ms/order':>8} {'s/batch50':>9} {'violations':>10}")
+            f"{'pad use':>7} {'ms/order':>8} {'s/batch50':>9} {'cpu ms/o':>8} {'violations':>10}")
     print(head)
     print("-" * len(head))
     for name in names:
+        cpu = time.process_time()
         fp = plan_fleet(graph, drones, orders, strategy=name, planner=args.planner,
                         rejected=rejected, order_lines=count)
+        cpu_ms = (time.process_time() - cpu) * 1e3 / max(count, 1)
         s = summarise(fp, slots)
         bad = check(fp.to_json(), graph, checker_drones, lines)
         mean = "-" if s.mean_delivery_s is None else f"{s.mean_delivery_s:.2f}"
         p95 = "-" if s.p95_delivery_s is None else f"{s.p95_delivery_s:.1f}"
         print(f"{name:<8} {s.delivered:>5}/{s.orders:<3} {mean:>7} {p95:>7} "
               f"{s.makespan_s:>10.1f} {s.pad_utilisation:>7.1%} {s.ms_per_order:>8.1f} "
-              f"{s.ms_per_order * 50 / 1e3:>9.2f} {len(bad):>10}")
+              f"{s.ms_per_order * 50 / 1e3:>9.2f} {cpu_ms:>8.1f} {len(bad):>10}")
         for v in bad[:5]:
             print(f"    violation: {v}")
     if not args.no_fly:

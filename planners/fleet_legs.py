@@ -194,10 +194,11 @@ def best_leg(net: FleetNetwork, book: Book, profile: DroneProfile, *, src: str, 
              soc_land: float, earliest: float, dst: str, payload: float,
              deadline: float | None, can_hold: Callable[[float], bool],
              use_book: bool = True, floor: float | None = None,
-             drone: str | None = None) -> Leg | str:
+             drone: str | None = None, backend: bool = True) -> Leg | str:
     """The earliest-landing leg from ``src`` (landed there at ``t_land`` with ``soc_land``),
     lifting off no earlier than ``earliest``: direct now, direct after charging on ``src``
-    (when ``can_hold`` the pad until then), or the back-end's with stops."""
+    (when ``can_hold`` the pad until then), or the back-end's with stops (not when
+    ``backend`` is False: a quick price, which misses the legs only a back-end finds)."""
     rate = net.rate(src, profile)
 
     def soc_at(t: float) -> float:
@@ -231,6 +232,8 @@ def best_leg(net: FleetNetwork, book: Book, profile: DroneProfile, *, src: str, 
                             payload, floor, drone)
         if got1 is not None:
             options.append(got1)
+    if not options and not backend:
+        return f"no leg without the back-end from {src!r} to {dst!r}"
     if not options:
         view = book if use_book else None
         # Lift off at once, or after charging on ``src`` to the knee or to full.
@@ -305,7 +308,7 @@ def park(net: FleetNetwork, book: Book, state: DroneState, at: str, t_land: floa
 
 
 def insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *,
-              seed: bool = False) -> Insertion | str:
+              seed: bool = False, backend: bool = True) -> Insertion | str:
     """How ``state``'s drone would serve ``order`` next, or why it cannot.
 
     Each leg is planned around the other drones (full pads are busy for the back-end); a
@@ -315,17 +318,17 @@ def insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *,
     When no insertion is found, one more try charges to full before the first lift-off (the
     source may have no charger, or no slot free for long enough to charge there).
     """
-    got = _insertion(net, book, state, order, seed=seed, full=False)
+    got = _insertion(net, book, state, order, seed=seed, full=False, backend=backend)
     if (isinstance(got, str) and state.node != order.source and state.soc < 1.0
             and net.rate(state.node, state.drone.profile) is not None):
-        again = _insertion(net, book, state, order, seed=seed, full=True)
+        again = _insertion(net, book, state, order, seed=seed, full=True, backend=backend)
         if isinstance(again, Insertion):
             return again
     return got
 
 
 def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *,
-               seed: bool, full: bool) -> Insertion | str:
+               seed: bool, full: bool, backend: bool = True) -> Insertion | str:
     prof = state.drone.profile
     did = state.drone.id
     p_node, s_node, d_node = state.node, order.source, order.destination
@@ -343,11 +346,13 @@ def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *
             floor = min(need, 1.0 - prof.stop_soc) if np.isfinite(need) else None
         got = best_leg(net, book, prof, src=p_node, t_land=state.t, soc_land=state.soc,
                        earliest=earliest, dst=s_node, payload=0.0, deadline=None,
-                       can_hold=lambda _t: True, use_book=not seed, floor=floor, drone=did)
+                       can_hold=lambda _t: True, use_book=not seed, floor=floor, drone=did,
+                       backend=backend)
         if isinstance(got, str) and floor is not None:
             got = best_leg(net, book, prof, src=p_node, t_land=state.t, soc_land=state.soc,
                            earliest=earliest, dst=s_node, payload=0.0, deadline=None,
-                           can_hold=lambda _t: True, use_book=not seed, drone=did)
+                           can_hold=lambda _t: True, use_book=not seed, drone=did,
+                           backend=backend)
         if isinstance(got, str):
             return f"to the source: {got}"
         # A pad taken (or busy) when it lands: it waits its turn on the pad it stands on.
@@ -372,7 +377,8 @@ def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *
         floor2 = min(net.charger_need(d_node, prof), 1.0 - prof.stop_soc)
     got2 = best_leg(net, book, prof, src=s_node, t_land=t1, soc_land=soc1,
                     earliest=max(t1, order.ready_s), dst=d_node, payload=order.payload_kg,
-                    deadline=dl, can_hold=hold, use_book=not seed, drone=did, floor=floor2)
+                    deadline=dl, can_hold=hold, use_book=not seed, drone=did, floor=floor2,
+                    backend=backend)
     if isinstance(got2, str):
         return f"to the destination: {got2}"
     def needs(g: Leg) -> list[tuple[str, float, float]]:

@@ -5,12 +5,14 @@ orders still open in the batch (at most ``WINDOW`` times the number of drones), 
 order with the ``CHOICES`` drones that would deliver it first, by inserting the order at the
 end of that drone's schedule against the current reservation book (its delivery time:
 touchdown minus ready; drones ``SLACK_S`` later than the best, or after ``MAX_FAILS`` that
-cannot serve it, are not priced), and solves
+cannot serve it, are not priced; a price is a quick one, from the legs flown direct or with
+one charging stop, without the back-end), and solves
 
     minimise   sum c[d, o] x[d, o] - M sum x[d, o]
     subject to sum_o x[d, o] <= 1  (each drone),  sum_d x[d, o] <= 1  (each order),  x binary
 
-with cvxpy and HiGHS: as many orders as possible, then the least total delivery time. The
+with cvxpy and HiGHS: as many orders as possible, then the least total delivery time. An
+order that no drone can price so goes to the best drone by a full insertion (greedy's). The
 chosen pairs are inserted in ready order; an insertion that the ones before it made impossible
 is priced again next round. An order that no drone can serve in a round is tried once more
 after the batch (the others' moves may have freed its pads), and rejected if it still fails.
@@ -105,7 +107,7 @@ def _priced(net: FleetNetwork, book: Book, states: list[DroneState], order: Orde
         if seen is not None and seen[0] == sig:
             got, version = seen[1], seen[2]
         else:
-            got, version = insertion(net, book, st, order), book.version
+            got, version = insertion(net, book, st, order, backend=False), book.version
             memo[d, order.id] = (sig, got, version)
         if isinstance(got, Insertion):
             out.append((d, got, version))
