@@ -13,8 +13,9 @@ one charging stop, without the back-end), and solves
 
 with cvxpy and HiGHS: as many orders as possible, then the least total delivery time. An
 order that no drone can price so goes to the best drone by a full insertion (greedy's). The
-chosen pairs are inserted in ready order; an insertion that the ones before it made impossible
-is priced again next round. An order that no drone can serve in a round is tried once more
+chosen pairs are inserted in ready order; one priced on a book changed since is priced again
+(and given to the best drone then if its price went up), and one that no drone can take then
+is tried again after the batch. An order that no drone can serve in a round is tried once more
 after the batch (the others' moves may have freed its pads), and rejected if it still fails.
 
 Greedy's plan of the batch is the warm start: it is made on a fork of the book, and kept
@@ -172,12 +173,13 @@ def _rounds(net: FleetNetwork, book: Book, states: list[DroneState],
                         got = again
                 else:
                     got = again
+            open_.remove(order)  # each round settles every chosen order: progress
             if isinstance(got, Insertion):
                 commit(book, st, got)
-                open_.remove(order)
             elif not isinstance(got, str):
                 commit(book, *got)
-                open_.remove(order)
+            else:
+                later.append(order)  # its quick price did not hold: after the batch
         # Orders that no drone could serve this round: once more now, then after the batch.
         for order in stuck:
             best = best_insertion(net, book, states, order)
