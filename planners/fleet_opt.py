@@ -53,7 +53,7 @@ from planners.reservations import Book
 
 BATCH = 50
 CHOICES = 4  # drones priced per order: the ones that would deliver it first
-WINDOW = 1.0  # a round looks at as many orders as there are drones
+WINDOW = 0.5  # a round looks at half as many orders as there are drones
 SLACK_S = 300.0  # a drone that cannot touch down within this of the best priced is not priced
 MAX_FAILS = 3  # drones that cannot serve an order, tried after one that can, before giving up
 
