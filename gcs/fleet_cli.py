@@ -50,7 +50,7 @@ def run_and_report(args: argparse.Namespace, loaded: tuple[Any, ...],
     log = FlightLog(data_dir() / "fleets" / f"{new_flight_id('fleet', fp.strategy)}.jsonl")
     try:
         res = run_fleet(graph, drones, fp, speedup=speedup, planner=args.planner,
-                        flights=folder, fleet_log=log)
+                        flights=folder, fleet_log=log, orders=loaded[2])
     except (ValueError, OSError) as exc:
         msg = f"fleet run: {exc}"
         raise UsageError(msg) from None
