@@ -95,20 +95,12 @@ class LiveOrders:
         for d in drones:
             self.done[d.id] = 0
             self.events[d.id] = []
-            self._wake[d.id] = asyncio.Event()
+            self._wake[d.id] = ctx.wake[d.id]  # the run's: an idle drone wakes to new legs
             n = len(legs.get(d.id, ()))
             self._say(d.id, f"at {d.start}, {n} leg(s) planned")
         pending, self._pending = self._pending, []
         for o in pending:
             self.add(o)
-
-    async def more(self, did: str, k: int) -> bool:
-        """Wait until drone ``did`` has a leg ``k`` to fly (it stands idle meanwhile)."""
-        wake = self._wake[did]
-        while len(self.legs[did]) <= k:
-            wake.clear()
-            await wake.wait()
-        return True
 
     def leg_done(self, did: str, res: Any) -> None:
         """Leg ``res`` (a ``gcs.fleet_run.LegFlown``) of ``did`` ended."""

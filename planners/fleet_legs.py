@@ -194,10 +194,11 @@ def best_leg(net: FleetNetwork, book: Book, profile: DroneProfile, *, src: str, 
              soc_land: float, earliest: float, dst: str, payload: float,
              deadline: float | None, can_hold: Callable[[float], bool],
              use_book: bool = True, floor: float | None = None,
-             drone: str | None = None) -> Leg | str:
+             drone: str | None = None, backend: bool = True) -> Leg | str:
     """The earliest-landing leg from ``src`` (landed there at ``t_land`` with ``soc_land``),
     lifting off no earlier than ``earliest``: direct now, direct after charging on ``src``
-    (when ``can_hold`` the pad until then), or the back-end's with stops."""
+    (when ``can_hold`` the pad until then), or the back-end's with stops (not when
+    ``backend`` is False: a quick price, which misses the legs only a back-end finds)."""
     rate = net.rate(src, profile)
 
     def soc_at(t: float) -> float:
@@ -231,6 +232,8 @@ def best_leg(net: FleetNetwork, book: Book, profile: DroneProfile, *, src: str, 
                             payload, floor, drone)
         if got1 is not None:
             options.append(got1)
+    if not options and not backend:
+        return f"no leg without the back-end from {src!r} to {dst!r}"
     if not options:
         view = book if use_book else None
         # Lift off at once, or after charging on ``src`` to the knee or to full.
@@ -305,7 +308,7 @@ def park(net: FleetNetwork, book: Book, state: DroneState, at: str, t_land: floa
 
 
 def insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *,
-              seed: bool = False) -> Insertion | str:
+              seed: bool = False, backend: bool = True) -> Insertion | str:
     """How ``state``'s drone would serve ``order`` next, or why it cannot.
 
     Each leg is planned around the other drones (full pads are busy for the back-end); a
@@ -315,17 +318,17 @@ def insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *,
     When no insertion is found, one more try charges to full before the first lift-off (the
     source may have no charger, or no slot free for long enough to charge there).
     """
-    got = _insertion(net, book, state, order, seed=seed, full=False)
+    got = _insertion(net, book, state, order, seed=seed, full=False, backend=backend)
     if (isinstance(got, str) and state.node != order.source and state.soc < 1.0
             and net.rate(state.node, state.drone.profile) is not None):
-        again = _insertion(net, book, state, order, seed=seed, full=True)
+        again = _insertion(net, book, state, order, seed=seed, full=True, backend=backend)
         if isinstance(again, Insertion):
             return again
     return got
 
 
 def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *,
-               seed: bool, full: bool) -> Insertion | str:
+               seed: bool, full: bool, backend: bool = True) -> Insertion | str:
     prof = state.drone.profile
     did = state.drone.id
     p_node, s_node, d_node = state.node, order.source, order.destination
@@ -343,11 +346,13 @@ def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *
             floor = min(need, 1.0 - prof.stop_soc) if np.isfinite(need) else None
         got = best_leg(net, book, prof, src=p_node, t_land=state.t, soc_land=state.soc,
                        earliest=earliest, dst=s_node, payload=0.0, deadline=None,
-                       can_hold=lambda _t: True, use_book=not seed, floor=floor, drone=did)
+                       can_hold=lambda _t: True, use_book=not seed, floor=floor, drone=did,
+                       backend=backend)
         if isinstance(got, str) and floor is not None:
             got = best_leg(net, book, prof, src=p_node, t_land=state.t, soc_land=state.soc,
                            earliest=earliest, dst=s_node, payload=0.0, deadline=None,
-                           can_hold=lambda _t: True, use_book=not seed, drone=did)
+                           can_hold=lambda _t: True, use_book=not seed, drone=did,
+                           backend=backend)
         if isinstance(got, str):
             return f"to the source: {got}"
         # A pad taken (or busy) when it lands: it waits its turn on the pad it stands on.
@@ -372,7 +377,8 @@ def _insertion(net: FleetNetwork, book: Book, state: DroneState, order: Order, *
         floor2 = min(net.charger_need(d_node, prof), 1.0 - prof.stop_soc)
     got2 = best_leg(net, book, prof, src=s_node, t_land=t1, soc_land=soc1,
                     earliest=max(t1, order.ready_s), dst=d_node, payload=order.payload_kg,
-                    deadline=dl, can_hold=hold, use_book=not seed, drone=did, floor=floor2)
+                    deadline=dl, can_hold=hold, use_book=not seed, drone=did, floor=floor2,
+                    backend=backend)
     if isinstance(got2, str):
         return f"to the destination: {got2}"
     def needs(g: Leg) -> list[tuple[str, float, float]]:
@@ -433,25 +439,44 @@ def _wait_turn(book: Book, did: str, leg: Leg,
 def move_away(net: FleetNetwork, book: Book, state: DroneState,
               avoid: set[str]) -> Insertion | None:
     """A move of an idle drone off the pad it stands on, to the nearest charger where it may
-    stay (none of ``avoid``): at once, or after charging to full there. None when it cannot."""
+    stay (none of ``avoid``): at once, or after charging to full there; failing those, later,
+    once a charger near is free for good (a drone on a pad without a charger, say, whose
+    nearest chargers were taken when it landed). None when it cannot."""
     prof = state.drone.profile
     rate = net.rate(state.node, prof)
     offs = [(state.t, state.soc)]
     if rate is not None and state.soc < 1.0:
         offs.append((state.t + charge_time(prof, state.soc, 1.0, rate), 1.0))
+    targets = [node for node in net.nearest(state.node)[:40]
+               if node not in avoid and net.rate(node, prof) is not None]  # not to be stranded
     for t_off, soc in offs:
-        for k, node in enumerate(net.nearest(state.node)):
-            if k >= 40:
-                break
-            if node in avoid or net.rate(node, prof) is None:
-                continue  # a charger, so as not to be stranded
-            leg = direct_leg(net, prof, state.node, node, t_off, soc, 0.0)
-            if leg is not None and book.free_from(node, leg.touchdown_s, state.drone.id):
-                return Insertion(drone=state.drone.id, order=None, legs=(), move=leg,
-                                 lift_off=t_off, landings=(),
-                                 end=Landing(node, leg.touchdown_s, FOREVER),
-                                 end_soc=leg.soc_landed)
+        for node in targets:
+            got = _move(net, book, state, node, t_off, soc)
+            if got is not None:
+                return got
+    for node in targets:
+        flight = net.dist(state.node, node) / prof.speed_mps
+        ends = sorted({e.t1 for e in book.on(node) if e.drone != state.drone.id})
+        if not ends or ends[-1] >= FOREVER:
+            continue  # someone stays there for good
+        for t1 in ends[-3:]:
+            t_off = max(t1 - flight, state.t)
+            got = _move(net, book, state, node, t_off, min(state.soc_at(net, t_off), 1.0))
+            if got is not None:
+                return got
     return None
+
+
+def _move(net: FleetNetwork, book: Book, state: DroneState, node: str, t_off: float,
+          soc: float) -> Insertion | None:
+    """The direct move of ``state``'s drone to ``node`` lifting off at ``t_off`` with ``soc``,
+    when it gets there and ``node`` is free for good from its touchdown."""
+    leg = direct_leg(net, state.drone.profile, state.node, node, t_off, soc, 0.0)
+    if leg is None or not book.free_from(node, leg.touchdown_s, state.drone.id):
+        return None
+    return Insertion(drone=state.drone.id, order=None, legs=(), move=leg, lift_off=t_off,
+                     landings=(), end=Landing(node, leg.touchdown_s, FOREVER),
+                     end_soc=leg.soc_landed)
 
 
 def commit(book: Book, state: DroneState, ins: Insertion) -> None:
