@@ -14,6 +14,13 @@ ran: yes continues, no re-sends once, cannot tell raises ``LinkTimeout``.
 Replies and state come on two sockets read by two djitellopy threads, so a state packet is
 trusted only from the second one after a reply (the first may have left the drone just before
 the move ended).
+
+A move judged on the state, without its reply, still owes that reply; so does one cancelled
+while its loss was being resolved. The next command first waits for it (bounded) and discards
+it, rather than take it for its own answer and go on while the drone still moves. A Tello that
+answers ``error Not Joystick`` is busy with an earlier activity and did not run the command: it
+is sent again once the drone is idle (its owed reply came, or the state shows it still), at most
+``BUSY_RETRIES`` times.
 """
 
 from __future__ import annotations
@@ -26,6 +33,9 @@ from typing import Any
 
 from links.tello_sdk import Sent, State, check_sdk, stale_kind
 from links.vehicle import LinkError, LinkTimeout
+
+BUSY = "error not joystick"  # the Tello's answer to a command sent while another one runs
+BUSY_RETRIES = 3
 
 Expect = Callable[[State, State], bool | None]  # did it run, judged on (before, after) state
 Check = Callable[[str, str], None]  # (command, reply): raise for an error reply
@@ -153,11 +163,40 @@ class TelloLink:
     ) -> None:
         """A non-idempotent command: sent once; a lost reply is resolved on the state stream."""
         timeout = vehicle_s / self.speedup + self.reply_base_s
+        reply = await self._once(cmd, timeout, min_s, expect)
+        for _ in range(BUSY_RETRIES):
+            if reply.lower() != BUSY:
+                break
+            self.events.append(f"{cmd!r}: the Tello is busy ({reply!r}); sent again when idle")
+            await self._until_idle(timeout)
+            reply = await self._once(cmd, timeout, min_s, expect)
+        self.check(cmd, reply)
+
+    async def _once(self, cmd: str, timeout: float, min_s: float, expect: Expect | None) -> str:
+        """Send ``cmd`` once; its reply, or the state's verdict after a timeout."""
         before = dict(self.state)
         reply = await self.exchange(cmd, timeout, min_s=min_s / self.speedup)
-        if reply is None:
-            reply = await self._after_timeout(cmd, timeout, before, expect)
-        self.check(cmd, reply)
+        if reply is not None:
+            return reply
+        try:
+            return await self._after_timeout(cmd, timeout, before, expect)
+        except asyncio.CancelledError:
+            # the move may still run and its reply still come: the next command waits for it
+            self.outstanding_until = time.monotonic() + timeout
+            raise
+
+    async def _until_idle(self, timeout: float) -> None:
+        """Wait, up to ``timeout`` wall s, until the activity in progress ends: its reply
+        comes (discarded: not ours), or three state packets in a row show the drone still."""
+        queue = self.responses()
+        end = time.monotonic() + timeout
+        still = 0
+        while time.monotonic() < end and still < 3 and not queue:
+            state = await self.next_state()
+            moving = any(abs(int(state.get(k, 0))) > 0 for k in ("vgx", "vgy", "vgz"))
+            still = 0 if moving else still + 1
+        self.outstanding_until = time.monotonic() + self.reply_base_s / 2
+        await self.settle()
 
     async def _after_timeout(
         self, cmd: str, timeout: float, before: State, expect: Expect | None,
@@ -179,6 +218,8 @@ class TelloLink:
         verdict = expect(before, await self.fresh_state()) if expect else None
         if verdict is True:
             self.events.append(f"reply to {cmd!r} lost; the state shows that it ran")
+            # it may yet come (late, not lost): the next command waits for it and drops it
+            self.outstanding_until = time.monotonic() + self.reply_base_s / 2
             return "ok"
         if verdict is False:
             self.events.append(f"{cmd!r} did not run (lost on the way); sent again")

@@ -227,7 +227,7 @@ def test_long_leg_is_split_in_rotate_and_go_modes() -> None:
 
 def test_error_replies_raise_typed_errors_without_hanging() -> None:
     pads = [(1, 0.0, 0.0, 20.0), (2, 300.0, 0.0, 20.0)]
-    for reply in ("error", "error Not Joystick", "out of range", "error Motor Stop"):
+    for reply in ("error", "out of range", "error Motor Stop"):
         caught: list[CommandDenied] = []
         with flight(pads) as (emu, v):
             emu.reply_next("forward", reply)
@@ -245,6 +245,52 @@ def test_error_replies_raise_typed_errors_without_hanging() -> None:
             assert len(caught) == 1 and caught[0].result == reply
             assert caught[0].command.startswith("forward")
             assert emu.executed_moves("forward") == []
+
+
+def test_a_busy_tello_is_asked_again_once_idle_and_the_move_runs_once() -> None:
+    """``error Not Joystick``: the Tello was busy and did not run the command; the backend
+    waits until the drone is idle and sends it again (a load-delayed reply had let an earlier
+    ``land`` go out while a move still ran)."""
+    pads = [(1, 0.0, 0.0, 20.0), (2, 300.0, 0.0, 20.0)]
+    with flight(pads, speedup=5.0) as (emu, v):
+        emu.reply_next("forward", "error Not Joystick")
+        emu.reply_next("land", "error Not Joystick")
+
+        async def body() -> None:
+            await v.takeoff(0.8)
+            await v.goto(3.0, 0.0, 1.0, tolerance_m=0.05)
+            await v.land()
+
+        run(v, body)
+        assert [r.reply for r in emu.log if r.text == "forward 300"] == ["error Not Joystick",
+                                                                         "ok"]
+        assert emu.executed_moves("forward") == ["forward 300"]
+        assert [r.reply for r in emu.log if r.text == "land"] == ["error Not Joystick", "ok"]
+        assert sum("busy" in e for e in v.events) == 2, v.events
+        assert math.hypot(emu.x - 300.0, emu.y) <= 2.0 and not emu.flying
+
+
+def test_a_tello_that_stays_busy_is_refused_after_a_bounded_number_of_tries() -> None:
+    from links.tello_link import BUSY_RETRIES
+
+    pads = [(1, 0.0, 0.0, 20.0), (2, 300.0, 0.0, 20.0)]
+    with flight(pads, speedup=5.0) as (emu, v):
+        for _ in range(BUSY_RETRIES + 1):
+            emu.reply_next("forward", "error Not Joystick")
+        caught: list[CommandDenied] = []
+
+        async def body() -> None:
+            await v.takeoff(0.8)
+            try:
+                await v.goto(3.0, 0.0, 1.0)
+            except CommandDenied as exc:
+                caught.append(exc)
+
+        run(v, body)
+        assert len(caught) == 1 and caught[0].result == "error Not Joystick"
+        assert caught[0].command.startswith("forward")
+        assert [r.text for r in emu.log].count("forward 300") == BUSY_RETRIES + 1
+        assert emu.executed_moves("forward") == [] and emu.flying
 
 
 def test_lost_reply_is_resolved_on_the_pad_in_view_without_a_second_move() -> None:
