@@ -44,13 +44,14 @@ def test_fly_on_sim_prints_the_summary_and_keeps_a_log(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     _graph, _profile, req, plan = delivery
-    proc = subprocess.run(
-        [*SKYWAY, "fly", "--from", req.source, "--to", req.destination, "--payload",
-         str(req.payload_kg), "--json"],
-        env=_env(tmp_path), capture_output=True, text=True, timeout=90, cwd=ROOT,
-    )
-    assert proc.returncode == 0, proc.stderr
-    out = json.loads(proc.stdout)
+    # in-process (the console script's path is tests/test_cmd_plan.py's): a child process
+    # would build the Sydney network again before it flies
+    monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))
+    code = main(["fly", "--from", req.source, "--to", req.destination, "--payload",
+                 str(req.payload_kg), "--json"])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    out = json.loads(cap.out)
     assert out["delivered"] is True
     assert out["path"] == list(plan.path)
     assert [s["node"] for s in out["stops"]] == [s.node for s in plan.stops]
@@ -63,7 +64,6 @@ def test_fly_on_sim_prints_the_summary_and_keeps_a_log(
     assert records[0]["kind"] == "start" and records[-1]["kind"] == "summary"
     assert out["events"] >= sum(r["kind"] not in ("start", "summary") for r in records)
 
-    monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))
     assert main(["logs", "list", "--json"]) == 0
     listed = json.loads(capsys.readouterr().out)
     assert [x["id"] for x in listed] == [log.stem] and listed[0]["outcome"] == "delivered"
@@ -130,6 +130,7 @@ def test_fly_refuses_a_bad_speedup_in_one_line(
     assert not (tmp_path / "flights").exists()
 
 
+@pytest.mark.slow  # the 200x flight waits on the wall clock
 def test_fly_on_sim_is_the_same_flight_at_any_speedup(
     delivery: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],

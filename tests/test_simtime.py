@@ -47,6 +47,7 @@ def _same(a: SimFlight, b: SimFlight) -> None:
         assert x == y, (i, x, y)
 
 
+@pytest.mark.slow  # the paced flights wait on the wall clock
 @pytest.mark.parametrize(("src", "dst", "kg", "headwind"), DELIVERIES)
 def test_a_delivery_is_the_same_at_100x_and_max(src: str, dst: str, kg: float,
                                                 headwind: float) -> None:
@@ -61,6 +62,7 @@ def test_a_delivery_is_the_same_at_100x_and_max(src: str, dst: str, kg: float,
     _same(fast, paced)
 
 
+@pytest.mark.slow  # the paced flights wait on the wall clock
 def test_a_short_delivery_is_the_same_at_10x_100x_and_max() -> None:
     graph, profile = sydney_network()
     req = Request("syd-065", "syd-107")  # 25 s of flight: 2.5 s of wall time at 10x

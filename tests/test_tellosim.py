@@ -240,9 +240,10 @@ def test_idle_auto_land_after_15_s_without_a_command() -> None:
 def test_cli_refuses_a_speedup_above_the_limit_in_one_line() -> None:
     from links.tellosim import MAX_SPEEDUP
 
+    # timeout: a hang guard only (a loaded machine took over 30 s to start Python and exit)
     proc = subprocess.run(
         [sys.executable, "-m", "gcs", "sim", "tello", "--host", "127.0.0.39", "--speedup",
-         f"{MAX_SPEEDUP + 1:g}"], capture_output=True, text=True, timeout=30,
+         f"{MAX_SPEEDUP + 1:g}"], capture_output=True, text=True, timeout=100,
     )
     assert proc.returncode == 2 and proc.stdout == ""
     err = proc.stderr.strip().splitlines()
