@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import random
 import sys
 import time
@@ -28,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import links.mavsim as mavsim_module
 from gcs.cmd_fly import default_planner, vehicle_options
 from gcs.runner import MissionRunner, RunnerOptions, planning_profile
+from gcs.simtime import LinkLag
 from links.mavsim import MavSim
 from links.open import open_vehicle
 from maps.load import load_map
@@ -50,6 +52,12 @@ class Outcome:
     dest_soc: float
     wall_s: float
     reason: str = ""
+    lag: dict[str, Any] | None = None  # the flight's link_lag record (vehicle seconds)
+
+    def lag_text(self) -> str:
+        """p95 / max link lag, vehicle seconds."""
+        lag = self.lag or {}
+        return f"{lag.get('p95_s', 0.0):.2f}/{lag.get('max_s', 0.0):.2f}"
 
     def gap(self, ref: Outcome) -> float | None:
         """Worst SoC difference from ``ref``; None when the stops differ."""
@@ -87,17 +95,21 @@ def fly(graph: Any, profile: DroneProfile, req: Request, plan: Plan, speedup: fl
         try:
             runner = MissionRunner(vehicle, graph, profile, plan, req, planner=default_planner(),
                                    options=RunnerOptions(reserve_margin=MARGIN))
+            runner.subscribe(lambda _ev: lag.sample(
+                vehicle.telemetry.lag_s if vehicle.telemetry else math.inf))
             return await runner.run()
         finally:
             await vehicle.close()
 
+    lag = LinkLag(speedup)
     w0 = time.monotonic()
     try:
         res = asyncio.run(go())
     finally:
         sim.stop()
     return Outcome(speedup, res.delivered, tuple((s.node, s.soc_arrive) for s in res.stops),
-                   res.soc, time.monotonic() - w0, "" if res.delivered else res.reason)
+                   res.soc, time.monotonic() - w0, "" if res.delivered else res.reason,
+                   lag.to_json())
 
 
 def main() -> None:
@@ -115,9 +127,10 @@ def main() -> None:
     print(f"delivery {req.source} -> {req.destination}: planned stops "
           f"{[s.node for s in plan.stops]}, {plan.arrive_s - plan.depart_s:.0f} s of flight")
     ref = fly(graph, profile, req, plan, speedups[0])
-    print(f"{'speedup':>8} {'wall s':>7} {'delivered':>9} {'worst dSoC':>10}  "
-          "stops (SoC on arrival)")
-    print(f"{ref.speedup:8g} {ref.wall_s:7.1f} {ref.delivered!s:>9} {'ref':>10}  "
+    print(f"{'speedup':>8} {'wall s':>7} {'delivered':>9} {'worst dSoC':>10} "
+          f"{'lag p95/max s':>13}  stops (SoC on arrival)")
+    print(f"{ref.speedup:8g} {ref.wall_s:7.1f} {ref.delivered!s:>9} {'ref':>10} "
+          f"{ref.lag_text():>13}  "
           + ", ".join(f"{n} {s:.3f}" for n, s in ref.stops) + f"; dest {ref.dest_soc:.3f}")
     limit = speedups[0]
     ok = True
@@ -127,7 +140,8 @@ def main() -> None:
             gap = out.gap(ref)
             good = gap is not None and gap <= SOC_TOL + 1e-9
             shown = "stops differ" if gap is None else f"{gap:.3f}"
-            print(f"{k:8g} {out.wall_s:7.1f} {out.delivered!s:>9} {shown:>10}  "
+            print(f"{k:8g} {out.wall_s:7.1f} {out.delivered!s:>9} {shown:>10} "
+                  f"{out.lag_text():>13}  "
                   + ", ".join(f"{n} {s:.3f}" for n, s in out.stops)
                   + f"; dest {out.dest_soc:.3f}" + ("" if good else "  MISMATCH")
                   + (f" ({out.reason})" if out.reason else ""), flush=True)

@@ -269,8 +269,15 @@ class TelloVehicle(Vehicle):
             ground = nav.pads[fix[0]][2] if fix else nav.pos[2] - tof / self.scale
             self.phase = FlightPhase.LANDING
             height_cm = max(tof, 20.0)
-            await self.link.control("land", (1.5 * height_cm / 40.0 + 3.0),
-                                    expect=lambda b, a: not airborne(a))
+            try:
+                await self.link.control("land", (1.5 * height_cm / 40.0 + 3.0),
+                                        expect=lambda b, a: not airborne(a))
+            except CommandDenied:
+                # Refused because it is down already (its own auto-land, or an earlier land
+                # whose reply came late): what was asked is done.
+                if airborne(await self.link.fresh_state()):
+                    raise
+                self.link.events.append("land refused on the ground: it has landed")
             self._touched_down(ground)
 
     async def return_home(self) -> None:

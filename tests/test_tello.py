@@ -457,6 +457,37 @@ def test_keepalive_stops_the_idle_auto_land() -> None:
             assert emu.events == ([] if stays_up else ["auto-land (idle)"])
 
 
+def test_land_on_a_tello_already_down_is_done_not_refused() -> None:
+    """``land`` on a Tello that came down on its own (its idle auto-land) is done, not an
+    error; refused in the air (``error Motor Stop`` with the drone still up), it raises."""
+    pads = [(1, 0.0, 0.0, 20.0)]
+    with flight(pads, keepalive_s=1e6) as (emu, v):
+        landed: list[LandedState] = []
+
+        async def body() -> None:
+            await v.takeoff(0.8)
+            await asyncio.sleep(20.0 / SPEEDUP + 0.2)  # idle: it lands itself
+            assert not emu.flying
+            await v.land()
+            landed.append(v.telemetry.landed)  # type: ignore[union-attr]
+
+        run(v, body)
+        assert emu.events == ["auto-land (idle)"] and landed == [LandedState.ON_GROUND]
+    with flight(pads) as (emu, v):
+        caught: list[CommandDenied] = []
+        emu.reply_next("land", "error Motor Stop")
+
+        async def refused() -> None:
+            await v.takeoff(0.8)
+            try:
+                await v.land()
+            except CommandDenied as exc:
+                caught.append(exc)
+
+        run(v, refused)
+        assert len(caught) == 1 and caught[0].result == "error Motor Stop" and emu.flying
+
+
 def test_hold_interrupts_a_move() -> None:
     pads = [(1, 0.0, 0.0, 20.0)]
     with flight(pads) as (emu, v):

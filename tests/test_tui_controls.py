@@ -482,10 +482,11 @@ def test_pad_busy_mid_flight_on_sim_replans_at_the_next_node_and_still_delivers(
             # however slow the screen is: a loaded machine could type past the node).
             app.world.hold()
             await _command(pilot, f"pad busy {first} 3600")  # outlasts the flight
-            app.world.release()
             assert f"pad {first} busy for 3600 s: replanning at the next node" \
                 in app.event_log.lines_text
-            assert app.query_one(MapView).busy == (first,)
+            # the map shows it once the mission's network has it (in the simulated world)
+            await _until(pilot, lambda: app.query_one(MapView).busy == (first,))
+            app.world.release()
             assert app.graph is graph  # the mission's network changed, not the app's
             await _until(pilot, lambda: app.runner is None, 60)
             result = app.result

@@ -8,6 +8,7 @@ UI never blocks. Widgets only show state; decisions stay in the planners and the
 
 from __future__ import annotations
 
+import asyncio
 import threading
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -413,12 +414,22 @@ class SkywayApp(App[None]):
         """Cancel the app's workers of ``group`` (a mission, say)."""
         self.workers.cancel_group(self, group)
 
-    def in_flight(self, fn: Callable[..., Any], *args: Any) -> None:
-        """Call a method of the runner in flight on the loop it flies on."""
-        if self.runner_world is not None:
-            self.runner_world.call(fn, *args)
-        else:
+    def in_flight(self, fn: Callable[..., Any], *args: Any,
+                  done: Callable[[], None] | None = None) -> None:
+        """Call a method of the runner in flight on the loop it flies on; then ``done`` here."""
+        if self.runner_world is None:
             fn(*args)
+            if done is not None:
+                done()
+            return
+        here = asyncio.get_running_loop()
+
+        def call() -> None:
+            fn(*args)
+            if done is not None:
+                here.call_soon_threadsafe(done)
+
+        self.runner_world.call(call)
 
     def run_vehicle_command(self, command: VehicleCommand) -> None:
         """Send a command to the selected vehicle (in a worker); refusals are logged."""

@@ -100,7 +100,7 @@ class PadDispatch:
             t0 = runner.now()
             window = (t0, t0 + seconds)
             hit = stops_meeting(runner.plan, node, window, after=t0)
-            self.app.in_flight(runner.mark_busy, node, window)
+            self.app.in_flight(runner.mark_busy, node, window, done=self.sync)
             self.flight_marks[node] = max(window[1], self.flight_marks.get(node, window[1]))
             what = ("replanning at the next node" if hit
                     else "the mission's plan does not land there")
@@ -130,7 +130,8 @@ class PadDispatch:
         if runner is not None:
             if busy_windows(runner.graph, node):
                 self.app.in_flight(lambda: runner.update_graph(without_busy(runner.graph, node),
-                                                               why=f"pad {node} freed"))
+                                                               why=f"pad {node} freed"),
+                                   done=self.sync)
                 self.app.log_event(f"pad {node} free: the mission may land there when it replans",
                                time_s=runner.now(), level="good")
             else:
