@@ -20,6 +20,7 @@ from maps import build_network, load_map, synth_geojson
 from planners.energy import DEFAULT_PROFILE, load_profile
 from planners.fleet import plan_fleet
 from planners.fleet_model import Drone, Order
+from tests.helpers_fleet import seeded_fleet
 
 INF = float("inf")
 
@@ -44,15 +45,8 @@ def graph(city: tuple[Path, list[str]]) -> Any:
 
 def _files(tmp_path: Path, ids: list[str], drones: int, orders: int,
            seed: int) -> tuple[Path, Path]:
-    rng = random.Random(seed)
-    fleet = {"drones": [{"id": f"d{k}", "start": s}
-                        for k, s in enumerate(rng.sample(ids, drones))]}
-    lines = []
-    for k in range(orders):
-        a, b = rng.sample(ids, 2)
-        lines.append(json.dumps({"id": f"o{k}", "source": a, "destination": b,
-                                 "payload_kg": round(rng.uniform(0, 2), 2),
-                                 "ready_s": round(rng.uniform(0, 300), 1)}))
+    fleet, lines = seeded_fleet(ids, drones, orders, seed, max_payload_kg=2.0,
+                                ready_within_s=300.0)
     fpath, opath = tmp_path / "fleet.json", tmp_path / "orders.jsonl"
     fpath.write_text(json.dumps(fleet))
     opath.write_text("\n".join(lines) + "\n")

@@ -33,6 +33,7 @@ from gcs.tui.mapview import MapView, scale_label
 from gcs.tui.occupancy import BOOKED, LANDED, strip
 from gcs.tui.telemetry import TelemetryPanel
 from tests.fleet_checker import check
+from tests.helpers_fleet import seeded_fleet
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = (170, 50)
@@ -342,22 +343,14 @@ def test_gcs_fleet_bad_input_exits_2(tmp_path: Path, data_dir: Path,
 def _sydney_fleet(seed: int, drones: int, orders: int) -> tuple[Any, list[Any], list[Any],
                                                                 list[str], list[str]]:
     import argparse
-    import random
 
     from gcs.cmd_map import network_from_args
     from planners.fleet_model import parse_fleet, parse_orders
 
     _city, graph, prof = network_from_args(argparse.Namespace(map="sydney-cbd", drone=None))
     nodes = sorted(str(n) for n in graph.nodes)
-    rng = random.Random(seed)
-    fleet = {"drones": [{"id": f"d{k}", "start": s}
-                        for k, s in enumerate(rng.sample(nodes, drones))]}
-    lines = []
-    for k in range(orders):
-        a, b = rng.sample(nodes, 2)
-        lines.append(json.dumps({"id": f"o{k}", "source": a, "destination": b,
-                                 "payload_kg": round(rng.uniform(0, 3), 2),
-                                 "ready_s": round(rng.uniform(0, 600), 1)}))
+    fleet, lines = seeded_fleet(nodes, drones, orders, seed, max_payload_kg=3.0,
+                                ready_within_s=600.0)
     ds = parse_fleet(fleet, set(nodes), prof)
     os_, _rej, _n = parse_orders(lines, graph)
     return graph, ds, os_, lines, nodes
