@@ -44,7 +44,14 @@ from planners.energy import (
     flight_time,
     time_from_empty,
 )
-from planners.milp_rows import T_MARGIN, Rows, add, polish, quiet_highs_banner, scale
+from planners.milp_rows import (
+    Rows,
+    add,
+    leg_rows,
+    polish,
+    quiet_highs_banner,
+    window_rows,
+)
 from planners.plan import Plan, PlanResult, Request
 from planners.registry import Planner, make_planner, register
 from planners.timeline import Schedule, overlaps, path_data, request_problem, stay, timed, timeline
@@ -219,22 +226,10 @@ class MilpPlanner:
                             {("B", X + j): -1.0 for j in into[c[k]]}), 0.0)
         rows.eq({("C", S + s_i): 1.0}, request.soc)
         rows.eq({("C", T + s_i): 1.0}, 0.0)
-        for k, (u, v, f, e) in enumerate(arcs):
-            m_t = horizon + f
-            sv, qu = {("C", S + v): 1.0}, q(u)
-            # s_v = q_u - e on a flown leg; SoC lies in [reserve, 1], so these M are tight.
-            m_up, m_dn = 1.0 - res + e, max(1.0 - res - e, 0.0)
-            rows.le(add(add(sv, scale(qu, -1.0)), {("B", X + k): m_up}), m_up - e)
-            rows.le(add(add(scale(sv, -1.0), qu), {("B", X + k): m_dn}), m_dn + e)
-            tv, tu = {("C", T + v): 1.0}, tau(u)
-            rows.le(add(add(scale(tv, -1.0), tu), {("B", X + k): m_t}), m_t - f)
-            rows.le(add(add(tv, scale(tu, -1.0)), {("B", X + k): m_t}), m_t + f)
-        for k, (v, w0, w1) in enumerate(wins):
-            m_w = 2.0 * horizon + abs(w0) + abs(w1)
-            side = {("B", SIDE + k): m_w}  # side 1: lift off before w0
-            rows.le(add(add(tau(v), side), z(v, m_w)), w0 - T_MARGIN + 2.0 * m_w)
-            touch = add({("C", T + v): -1.0}, z(v, -stop_s))
-            rows.le(add(add(touch, scale(side, -1.0)), z(v, m_w)), -(w1 + T_MARGIN) + m_w)
+        leg_rows(rows, arcs, soc_col=S, time_col=T, arc_col=X, lift_soc=q, lift_time=tau,
+                 reserve=res, horizon=horizon)
+        window_rows(rows, wins, time_col=T, side_col=SIDE, lift_time=tau, landed=z,
+                    horizon=horizon, stop_s=stop_s)
         nb, nc = na + n + nw, 5 * n
         eq_m, le_m = rows.matrices(nb, nc, eq=True), rows.matrices(nb, nc, eq=False)
         xb = cp.Variable(nb, boolean=True)

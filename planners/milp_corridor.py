@@ -34,7 +34,15 @@ import numpy as np
 from planners.corridor import Corridor, corridor
 from planners.energy import DroneProfile, charge_time, drain_rate, flight_soc, flight_time
 from planners.exact_rules import trip_floor
-from planners.milp_rows import T_MARGIN, Row, Rows, add, polish, quiet_highs_banner, scale
+from planners.milp_rows import (
+    Row,
+    Rows,
+    add,
+    leg_rows,
+    polish,
+    quiet_highs_banner,
+    window_rows,
+)
 from planners.mixed import MixedPlanner
 from planners.plan import Plan, PlanResult, Request
 from planners.stops import detour_path
@@ -217,21 +225,10 @@ class CorridorMilpPlanner:
                 rows.le({("C", SIG + k): 1.0, ("B", X + k): -1.0}, 0.0)
                 rows.le({("C", SIG + k): -1.0, ("B", X + k): e + res}, 0.0)
                 rows.le({("C", TAU + k): 1.0, ("B", X + k): -horizon}, 0.0)
-        for k, (u, v, f, e) in enumerate([] if self.flow else arcs):
-            sv, qu = {("C", S + v): 1.0}, q(u)
-            m_up, m_dn = 1.0 - res + e, max(1.0 - res - e, 0.0) + 1.0
-            rows.le(add(add(sv, scale(qu, -1.0)), {("B", X + k): m_up}), m_up - e)
-            rows.le(add(add(scale(sv, -1.0), qu), {("B", X + k): m_dn}), m_dn + e)
-            m_t = horizon + f
-            tv, tu = {("C", T + v): 1.0}, tau(u)
-            rows.le(add(add(scale(tv, -1.0), tu), {("B", X + k): m_t}), m_t - f)
-            rows.le(add(add(tv, scale(tu, -1.0)), {("B", X + k): m_t}), m_t + f)
-        for k, (v, w0, w1) in enumerate(wins):
-            m_w = 2.0 * horizon + abs(w0) + abs(w1)
-            side = {("B", SIDE + k): m_w}  # side 1: lift off before w0
-            rows.le(add(add(tau(v), side), y(v, m_w)), w0 - T_MARGIN + 2.0 * m_w)
-            touch = add({("C", T + v): -1.0}, y(v, -stop_s))
-            rows.le(add(add(touch, scale(side, -1.0)), y(v, m_w)), -(w1 + T_MARGIN) + m_w)
+        leg_rows(rows, [] if self.flow else arcs, soc_col=S, time_col=T, arc_col=X,
+                 lift_soc=q, lift_time=tau, reserve=res, horizon=horizon, down_slack=1.0)
+        window_rows(rows, wins, time_col=T, side_col=SIDE, lift_time=tau, landed=y,
+                    horizon=horizon, stop_s=stop_s)
         nb, nc = na + 2 * n + nw, 5 * n + (2 * na if self.flow else 0)
         eq_m, le_m = rows.matrices(nb, nc, eq=True), rows.matrices(nb, nc, eq=False)
         xb = cp.Variable(nb, boolean=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -85,6 +86,42 @@ class Rows:
         mb = sp.csr_matrix((trip["B"][2], (trip["B"][0], trip["B"][1])), shape=(m, nb))
         mc = sp.csr_matrix((trip["C"][2], (trip["C"][0], trip["C"][1])), shape=(m, nc))
         return mb, mc, np.array(rhs)
+
+
+Term = Callable[[int], Row]
+
+
+def leg_rows(
+    rows: Rows, arcs: Sequence[tuple[int, int, float, float]], *, soc_col: int, time_col: int,
+    arc_col: int, lift_soc: Term, lift_time: Term, reserve: float, horizon: float,
+    down_slack: float = 0.0,
+) -> None:
+    """On a flown arc (u, v, flight s, SoC e), binary ``arc_col + k`` set: the touchdown SoC at
+    v is u's lift-off SoC less e and its time u's lift-off time plus the flight (big-M rows;
+    SoC lies in [reserve, 1], so the SoC's M are tight; ``down_slack`` widens the lower one)."""
+    for k, (u, v, f, e) in enumerate(arcs):
+        sv, qu = {("C", soc_col + v): 1.0}, lift_soc(u)
+        m_up, m_dn = 1.0 - reserve + e, max(1.0 - reserve - e, 0.0) + down_slack
+        rows.le(add(add(sv, scale(qu, -1.0)), {("B", arc_col + k): m_up}), m_up - e)
+        rows.le(add(add(scale(sv, -1.0), qu), {("B", arc_col + k): m_dn}), m_dn + e)
+        m_t = horizon + f
+        tv, tu = {("C", time_col + v): 1.0}, lift_time(u)
+        rows.le(add(add(scale(tv, -1.0), tu), {("B", arc_col + k): m_t}), m_t - f)
+        rows.le(add(add(tv, scale(tu, -1.0)), {("B", arc_col + k): m_t}), m_t + f)
+
+
+def window_rows(
+    rows: Rows, wins: Sequence[tuple[int, float, float]], *, time_col: int, side_col: int,
+    lift_time: Term, landed: Callable[[int, float], Row], horizon: float, stop_s: float,
+) -> None:
+    """A stop at v (``landed(v, c)``: c x landed there) lies outside busy window [w0, w1] of
+    v: binary ``side_col + k`` set, it lifts off by w0; clear, it touches down after w1."""
+    for k, (v, w0, w1) in enumerate(wins):
+        m_w = 2.0 * horizon + abs(w0) + abs(w1)
+        side = {("B", side_col + k): m_w}  # side 1: lift off before w0
+        rows.le(add(add(lift_time(v), side), landed(v, m_w)), w0 - T_MARGIN + 2.0 * m_w)
+        touch = add({("C", time_col + v): -1.0}, landed(v, -stop_s))
+        rows.le(add(add(touch, scale(side, -1.0)), landed(v, m_w)), -(w1 + T_MARGIN) + m_w)
 
 
 def polish(
