@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
+from typing import Any
 
 MOVE = re.compile(r"^(up|down|left|right|forward|back) (\d+)$")
 TURN = re.compile(r"^(cw|ccw) (\d+)$")
@@ -23,3 +25,11 @@ def sdk_ok(cmd: str) -> bool:
         return 10 <= int(cmd.split()[1]) <= 100
     return cmd in {"command", "takeoff", "land", "mon", "moff", "mdirection 0", "stop",
                    "emergency", "keepalive"}
+
+
+def timeline(log: Sequence[Any], last: int = 14) -> str:
+    """The emulator's last received datagrams (its own and wall clock, text, reply), one a
+    line: what a failed assertion on its events should show."""
+    rows = [f"{r.sim_s:8.2f} s  wall {r.wall_s:9.3f}  {r.text!r} -> {r.reply!r}"
+            for r in log[-last:]]
+    return "\n".join(rows)

@@ -30,12 +30,13 @@ from links.tellosim import Received, TelloEmulator
 from maps.load import load_map
 from maps.model import CityMap
 from planners.energy import PROFILES, DroneProfile, load_profile
-from tests.helpers_tello import sdk_ok
+from tests.helpers_tello import sdk_ok, timeline
 
 # djitellopy binds UDP 8889/8890 process-wide: every Tello test runs in this one xdist worker.
 pytestmark = pytest.mark.xdist_group("tello")
 
 SPEEDUP = 20.0
+LOW_SPEEDUP = SPEEDUP / 4  # the worn-pack flights: see test_tello_cannot_charge_...
 _hosts = itertools.count(60)
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -122,7 +123,7 @@ def test_fly_delivers_over_the_test_bed_on_the_tello_emulator(
 
     # The emulator's drone stands on the destination's mission pad, on its roof.
     assert _on_pad(emu, pads[dst]), emu.position
-    assert emu.events == []  # no collision, no landing by itself
+    assert emu.events == [], timeline(emu.log)  # no collision, no landing by itself
     # Every command within the SDK's limits, each answered ``ok``; one take-off at the
     # source, and the landing re-centred over the destination's pad by its mission pad.
     got = _controls(emu)
@@ -259,8 +260,10 @@ def test_tello_cannot_charge_so_it_stays_landed_at_the_stop(
     pads = _pads_cm(testbed)
     # After each reply the backend waits for two fresh state packets: wall time, which a
     # speedup turns into hovering. At 10 Hz and 20x each wait would hover 4 s of the worn pack
-    # away; at 50 Hz and 10x, 0.4 s.
-    speedup = SPEEDUP / 2
+    # away; at 50 Hz and 5x, 0.2 s. And a Tello lands by itself after 15 s without a
+    # command: at 5x the ground station may stall for 3 wall seconds (a loaded machine's
+    # scheduler, another build beside it) before it does.
+    speedup = LOW_SPEEDUP
     emu = _emulator(testbed, LOW[0], profile=WORN, soc=float(LOW[2]), speedup=speedup,
                     state_hz=50.0)
     with emu:
@@ -274,7 +277,7 @@ def test_tello_cannot_charge_so_it_stays_landed_at_the_stop(
     texts = [r.text for r in got]
     assert texts.count("takeoff") == 1 and texts[-1] == "land", texts
     assert all(sdk_ok(r.text) and r.in_range for r in got), texts
-    assert emu.events == []
+    assert emu.events == [], timeline(emu.log)
 
 
 @pytest.mark.slow  # real UDP and the emulator's own clock: wall time
@@ -286,7 +289,7 @@ def test_the_same_against_a_skyway_sim_tello_process(
     ``skyway fly`` with the same ``--soc``: the same stay at the stop."""
     monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))
     drone = _worn_drone(tmp_path)
-    host, speedup = f"127.0.0.{next(_hosts)}", SPEEDUP / 2
+    host, speedup = f"127.0.0.{next(_hosts)}", LOW_SPEEDUP
     mid = next(b.mission_pad for b in testbed.buildings if b.id == LOW[0])
     proc = subprocess.Popen(
         [sys.executable, "-m", "gcs", "sim", "tello", "--host", host, "--drone", str(drone),
