@@ -14,7 +14,7 @@ import osmium
 import pytest
 import shapely
 from pyproj import Geod
-from shapely.geometry import LineString, Point, Polygon
+from shapely.geometry import Point, Polygon
 
 from gcs.cli import main
 from maps.frame import local_projection
@@ -247,30 +247,47 @@ def test_kotka_counts_and_network_nodes_are_the_tagged_roofs() -> None:
     assert {b.id for b in city.buildings if not b.obstacle_only} == set(G.nodes)
 
 
+def _blocked_edges(city: CityMap, G: nx.Graph, width: float,
+                   edges: list[tuple[str, str]] | None = None) -> list[tuple[str, str, str]]:
+    """(u, v, building) for every edge u-v of ``edges`` (default: all of ``G``'s) and building
+    (not u's or v's) that rises above it where it meets its corridor, computed with shapely
+    alone: clip each footprint to the corridor and project each part's vertices on the line.
+    Vectorised over every edge at once, as shapely 2 allows."""
+    pairs = list(G.edges()) if edges is None else edges
+    if not pairs:
+        return []
+    ends = np.array([[[G.nodes[n]["x"], G.nodes[n]["y"], G.nodes[n]["z"]] for n in e]
+                     for e in pairs])  # (edge, end, xyz)
+    a, b = ends[:, 0], ends[:, 1]
+    corridors = shapely.buffer(shapely.linestrings(ends[:, :, :2]), width / 2, cap_style="flat")
+    blds = city.buildings
+    feet = np.array([bl.footprint for bl in blds], dtype=object)
+    ids = np.array([bl.id for bl in blds], dtype=object)
+    ei, bi = shapely.STRtree(feet).query(corridors, predicate="intersects")
+    us = np.array([u for u, _ in pairs], dtype=object)
+    vs = np.array([v for _, v in pairs], dtype=object)
+    keep = (ids[bi] != us[ei]) & (ids[bi] != vs[ei])
+    ei, bi = ei[keep], bi[keep]
+    parts, pair = shapely.get_parts(shapely.intersection(feet[bi], corridors[ei]),
+                                    return_index=True)
+    coords, part = shapely.get_coordinates(parts, return_index=True)
+    e = ei[pair[part]]
+    d = b[e, :2] - a[e, :2]
+    s = np.clip(((coords - a[e, :2]) * d).sum(axis=1) / (d * d).sum(axis=1), 0, 1)
+    z = a[e, 2] + (b[e, 2] - a[e, 2]) * s
+    z_lo, z_hi = np.full(len(parts), np.inf), np.full(len(parts), -np.inf)
+    np.minimum.at(z_lo, part, z)
+    np.maximum.at(z_hi, part, z)
+    top = np.array([bl.height for bl in blds])[bi[pair]]
+    base = np.array([bl.min_height for bl in blds])[bi[pair]]
+    hit = np.isfinite(z_lo) & (z_lo < top - 1e-6) & ((base == 0) | (z_hi > base + 1e-6))
+    k = pair[hit]
+    return sorted({(str(us[ei[j]]), str(vs[ei[j]]), str(ids[bi[j]])) for j in k})
+
+
 def _blocked_independently(city: CityMap, u: str, v: str, G: nx.Graph, width: float) -> list[str]:
-    """Buildings (not u's or v's) that rise above the edge u-v where they meet its corridor,
-    computed with shapely alone: clip each footprint to the corridor and project its vertices."""
-    a, b = G.nodes[u], G.nodes[v]
-    line = LineString([(a["x"], a["y"]), (b["x"], b["y"])])
-    corridor = line.buffer(width / 2, cap_style="flat")
-    length = line.length
-    out = []
-    for bld in city.buildings:
-        if bld.id in (u, v) or not bld.footprint.intersects(corridor):
-            continue
-        inter = bld.footprint.intersection(corridor)
-        for part in shapely.get_parts(inter):
-            coords = shapely.get_coordinates(part)
-            if not len(coords):
-                continue
-            s = np.clip(((coords[:, 0] - a["x"]) * (b["x"] - a["x"])
-                         + (coords[:, 1] - a["y"]) * (b["y"] - a["y"])) / length ** 2, 0, 1)
-            z = a["z"] + (b["z"] - a["z"]) * np.array([s.min(), s.max()])
-            if z.min() < bld.height - 1e-6 and (bld.min_height == 0
-                                                 or z.max() > bld.min_height + 1e-6):
-                out.append(bld.id)
-                break
-    return out
+    """Buildings (not u's or v's) that rise above the edge u-v where they meet its corridor."""
+    return [bid for _, _, bid in _blocked_edges(city, G, width, [(u, v)])]
 
 
 @pytest.mark.parametrize(("path", "pads_on_estimated", "max_range"),
@@ -282,15 +299,7 @@ def test_no_edge_meets_a_footprint_it_should_clear(
     width = 1.0
     G = build_network(city, width_m=width, max_range_m=max_range)
     assert G.number_of_edges() > 10
-    tree = shapely.STRtree([b.footprint for b in city.buildings])
-    by_index = city.buildings
-    for u, v in G.edges():
-        a, b = G.nodes[u], G.nodes[v]
-        corridor = LineString([(a["x"], a["y"]), (b["x"], b["y"])]).buffer(width / 2,
-                                                                           cap_style="flat")
-        near = [by_index[k] for k in tree.query(corridor, predicate="intersects")]
-        sub = CityMap(name="near", origin=city.origin, buildings=tuple(near))
-        assert _blocked_independently(sub, u, v, G, width) == [], (u, v)
+    assert _blocked_edges(city, G, width) == []
 
 
 PARTS_OSM = """<?xml version="1.0" encoding="UTF-8"?>
@@ -482,11 +491,4 @@ def test_an_unseen_extract_gives_no_edge_through_a_building_below_its_roof(
             own = b.footprint
         drawn.append(dataclasses.replace(b, footprint=own))
     as_drawn = dataclasses.replace(city, buildings=tuple(drawn))
-    tree = shapely.STRtree([b.footprint for b in drawn])
-    for u, v in G.edges():
-        a, b = G.nodes[u], G.nodes[v]
-        corridor = LineString([(a["x"], a["y"]), (b["x"], b["y"])]).buffer(width / 2,
-                                                                           cap_style="flat")
-        near = [drawn[k] for k in tree.query(corridor, predicate="intersects")]
-        sub = dataclasses.replace(as_drawn, buildings=tuple(near))
-        assert _blocked_independently(sub, u, v, G, width) == [], (u, v)
+    assert _blocked_edges(as_drawn, G, width) == []
