@@ -218,7 +218,8 @@ def test_every_building_way_of_a_real_extract_is_an_obstacle(path: Path, ways: i
     found = _building_ways(path)
     assert len(found) == ways
     to_local, _ = local_projection(city.origin)
-    union = shapely.union_all([b.footprint for b in city.buildings])
+    feet = np.array([b.footprint for b in city.buildings], dtype=object)
+    tree = shapely.STRtree(feet)
     ids = {b.id for b in city.buildings}
     for fid, pts in found.items():
         if len(pts) < 3:
@@ -226,8 +227,10 @@ def test_every_building_way_of_a_real_extract_is_an_obstacle(path: Path, ways: i
             continue
         x, y = to_local([p[0] for p in pts], [p[1] for p in pts])
         ring = shapely.make_valid(Polygon(list(zip(x, y, strict=True))))
-        # Its footprint is covered by obstacles: the way itself, or its parts (outlines).
-        missing = shapely.difference(ring, union).area
+        # Its footprint is covered by obstacles: the way itself, or its parts (outlines);
+        # only the obstacles that meet it can cover it.
+        near = shapely.union_all(feet[tree.query(ring, predicate="intersects")])
+        missing = shapely.difference(ring, near).area
         assert missing <= 0.01 * ring.area + 1.0, (fid, missing, ring.area)
     estimated = [b for b in city.buildings if b.height_source in ESTIMATED]
     assert all(b.obstacle_only and b.height >= FLOOR_M for b in estimated)
