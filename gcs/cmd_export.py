@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.cliutil import EXIT_OK
+from gcs.decide import runner_options
 from gcs.delivery_cli import (
     add_delivery_options,
     delivery_network,
@@ -39,7 +40,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
     _, _, result = plan_delivery(args, graph, profile)
     if not isinstance(result, Plan):
         return report_infeasible(args, result)
-    text = export_text(result, graph, profile, fmt=args.fmt, clearance_m=args.fly_clearance,
+    clearance = runner_options(graph, clearance_m=args.fly_clearance).clearance_m
+    text = export_text(result, graph, profile, fmt=args.fmt, clearance_m=clearance,
                        ground_amsl=args.ground_amsl)
     if args.out is None:
         sys.stdout.write(text)

@@ -10,6 +10,7 @@ at the nearest rooftop reachable with reserve); a second Ctrl-C stops the progra
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -38,6 +39,8 @@ if TYPE_CHECKING:
     from planners.plan import Plan, Request
 
 STATUSTEXT_SHOWN = 4  # print autopilot messages up to MAV_SEVERITY_WARNING (all are logged)
+
+SIM_PAD_RADIUS_M = 2.0  # the simulators' pad disc where the map sets none (docs/maps.md)
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -81,9 +84,10 @@ def vehicle_options(
     from maps.model import Pad
 
     pads = []
+    radius = float(graph.graph.get("pad_radius_m", SIM_PAD_RADIUS_M))  # the map's, docs/maps.md
     for node, a in graph.nodes(data=True):
         pad: Pad = a.get("pad") or Pad()
-        pads.append(PadSpec(x=float(a["x"]), y=float(a["y"]), z=float(a["z"]),
+        pads.append(PadSpec(x=float(a["x"]), y=float(a["y"]), z=float(a["z"]), radius_m=radius,
                             charge_per_s=pad.charge_per_s, charger=pad.charger, name=str(node)))
     lon, lat = graph.graph.get("origin", (151.2093, -33.8688))
     s = graph.nodes[source]
@@ -188,7 +192,7 @@ async def _fly_async(
     import contextlib
     import signal
 
-    from gcs.runner import MissionError, MissionRunner, RunnerOptions
+    from gcs.runner import MissionError, MissionRunner, runner_options
     from planners.plan import Plan
 
     if vehicle.mission_pads is not None:  # Tello EDU: re-centre by the map's mission pads
@@ -210,6 +214,8 @@ async def _fly_async(
             display.autopilot(text.text)
 
     vehicle.subscribe_status(said)
+    options = runner_options(graph, clearance_m=args.fly_clearance,
+                             link_timeout_s=args.link_timeout, reserve_margin=args.reserve_margin)
     await vehicle.connect(timeout_s=args.connect_timeout)
     try:
         src = graph.nodes[request.source]
@@ -226,7 +232,7 @@ async def _fly_async(
             display.note(f"roof policy {roof.policy}: {roof.reason}")
             log.write({"kind": "roof_policy", "policy": roof.policy, "reason": roof.reason})
             # it climbs from the ground first: plan with what the climb leaves
-            request = ground_start_request(request, profile, float(src["z"]), args.fly_clearance)
+            request = ground_start_request(request, profile, float(src["z"]), options.clearance_m)
             again = _replan(args, graph, profile, planner, request)
             if not isinstance(again, Plan):
                 raise _Infeasible(again)
@@ -239,9 +245,7 @@ async def _fly_async(
             vehicle.sim.drain_factor = args.headwind
         runner = MissionRunner(
             vehicle, graph, profile, plan, request, planner=planner,
-            options=RunnerOptions(clearance_m=args.fly_clearance, roof_landing=roof.policy,
-                                  link_timeout_s=args.link_timeout,
-                                  reserve_margin=args.reserve_margin),
+            options=dataclasses.replace(options, roof_landing=roof.policy),
         )
         runner.subscribe(log_writer(log))
         lag = None

@@ -57,6 +57,18 @@ class RunnerOptions:
             raise ValueError(msg)
 
 
+def runner_options(graph: Any, *, clearance_m: float | None = None, **kw: Any) -> RunnerOptions:
+    """``RunnerOptions`` with the map's flight defaults (its ``fly_clearance_m`` and
+    ``arrive_tolerance_m``, graph attributes: docs/maps.md), the user's ``clearance_m`` before
+    the map's; ``kw`` are the other options."""
+    base = RunnerOptions()
+    attrs = graph.graph
+    clearance = attrs.get("fly_clearance_m", base.clearance_m) if clearance_m is None \
+        else clearance_m
+    tolerance = attrs.get("arrive_tolerance_m", base.arrive_tolerance_m)
+    return RunnerOptions(clearance_m=float(clearance), arrive_tolerance_m=float(tolerance), **kw)
+
+
 # ------------------------------------------------------------------------------ what to plan with
 
 

@@ -20,8 +20,8 @@ def add_delivery_options(p: argparse.ArgumentParser) -> None:
     from gcs.cmd_plan import add_request_options
 
     add_request_options(p, required=True)
-    p.add_argument("--fly-clearance", type=float, default=2.0, metavar="M",
-                   help="flight height above the roofs (default 2 m)")
+    p.add_argument("--fly-clearance", type=float, default=None, metavar="M",
+                   help="flight height above the roofs (default: the map's, else 2 m)")
     p.add_argument("--reserve-margin", type=float, default=0.1, metavar="X",
                    help="plan to the drone's reserve plus X of SoC, scaled by the "
                         "payload's drain (default 0.1; 0.15 with 20 kg on cbd-demo): the model "
@@ -61,7 +61,7 @@ def plan_delivery(
         top = 1.0 - profile.reserve
         msg = f"--reserve-margin must be in [0, {top:.2f}), got {args.reserve_margin}"
         raise UsageError(msg)
-    if args.fly_clearance < 0:
+    if args.fly_clearance is not None and args.fly_clearance < 0:
         msg = f"--fly-clearance must be >= 0, got {args.fly_clearance}"
         raise UsageError(msg)
     try:

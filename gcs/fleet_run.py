@@ -69,7 +69,7 @@ async def fly_fleet(
     the fleet flies (its drones then stand idle for more instead of ending; cancel the run to
     end it).
     """
-    from gcs.runner import RunnerOptions
+    from gcs.runner import runner_options
 
     loop = asyncio.get_running_loop()
     for v in vehicles.values():
@@ -91,7 +91,7 @@ async def fly_fleet(
     book = LiveBook(fp, slots, busy, starts, log=lambda r: log(r))
     legs = schedules(fp)
     ctx = FleetCtx(graph=graph, planner=planner, book=book, flown=Flown(), now=now, log=log,
-               options=RunnerOptions(), coordinate=coordinate, time_scale=time_scale,
+               options=runner_options(graph), coordinate=coordinate, time_scale=time_scale,
                sched={d.id: list(legs.get(d.id, [])) for d in drones},
                plan_drones={d.id: d for d in planning_drones(drones)}, vehicles=vehicles,
                orders={o.id: o for o in orders}, wake={d.id: asyncio.Event() for d in drones},

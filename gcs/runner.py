@@ -2,8 +2,9 @@
 
 Flight-altitude policy. Skyway edges are straight line-of-sight segments from roof to roof, so the
 runner flies each hop ``a -> b`` as a straight line to ``(x_b, y_b, z_b + clearance)``: the LoS
-segment lifted by a small clearance (``RunnerOptions.clearance_m``, 2 m by default). Take-off
-climbs vertically to ``z + clearance`` above the roof it stands on.
+segment lifted by a small clearance (``RunnerOptions.clearance_m``, 2 m by default; a map may
+set its own, ``runner_options``: docs/maps.md). Take-off climbs vertically to ``z + clearance``
+above the roof it stands on.
 
 Rooftop-landing policy (``RunnerOptions.roof_landing``):
 
@@ -86,6 +87,7 @@ from gcs.decide import (
     abort_landing,
     pass_tolerance,
     planning_profile,
+    runner_options,
     turn_back,
 )
 from gcs.events import (
@@ -116,7 +118,7 @@ __all__ = [
     "Aborted", "Charging", "Delivered", "Deviation", "Event", "FlownStop", "LegStarted",
     "LinkLostEv", "LinkLostEvent", "LinkRestored", "MissionError", "MissionResult",
     "MissionRunner", "Progress", "Replanned", "RunnerOptions", "StopReached", "Subscriber",
-    "Timeline", "TouchedDown", "planning_profile",
+    "Timeline", "TouchedDown", "planning_profile", "runner_options",
 ]
 
 

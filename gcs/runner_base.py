@@ -47,6 +47,8 @@ from maps.model import Pad
 from planners.energy import DroneProfile, drain_rate
 from planners.plan import Plan, Request
 
+MIN_TAKEOFF_M = 0.1  # a take-off lifts off by at least this, whatever the clearance
+
 
 class MissionEnds(Exception):
     """The mission ends here: ``cause`` link (the link stayed down) or battery/vehicle (landed
@@ -152,7 +154,7 @@ class RunnerBase:
         if not tel.armed:
             await self._command(self.vehicle.arm)
             tel = self._tel()
-        height = max(self._target(node)[2] - tel.z, self.options.clearance_m, 1.0)
+        height = max(self._target(node)[2] - tel.z, self.options.clearance_m, MIN_TAKEOFF_M)
         await self._command(lambda: self.vehicle.takeoff(height))
 
     async def _fly_to(self, node: str) -> None:

@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
     pads = []
     for b in city.buildings:
         pt = b.footprint.point_on_surface()
-        radius = max(1.0, min(5.0, (b.footprint.area**0.5) / 4))
+        radius = city.pad_radius_m or max(1.0, min(5.0, (b.footprint.area**0.5) / 4))
         pads.append(PadSpec(
             x=float(pt.x), y=float(pt.y), z=float(b.height), radius_m=radius,
             charge_per_s=b.pad.charge_per_s, charger=b.pad.charger, name=b.id,

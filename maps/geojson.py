@@ -21,7 +21,7 @@ from shapely.geometry import mapping, shape
 from shapely.geometry.base import BaseGeometry
 
 from maps.frame import local_projection, project_geometries
-from maps.model import Building, CityMap, MapError, NoFlyZone, Pad
+from maps.model import FLIGHT_DEFAULTS, Building, CityMap, MapError, NoFlyZone, Pad
 from maps.units import height_value as _height_value
 from maps.units import number as _number
 
@@ -73,11 +73,14 @@ def _meta(raw: Mapping[str, Any], source: str) -> dict[str, Any]:
     if "drone" in meta and not isinstance(meta["drone"], str):
         msg = f"{source}: skyway.drone must be a drone profile name"
         raise MapError(msg)
-    if "max_range_m" in meta:
-        r = _number(meta["max_range_m"])
-        if r is None or r <= 0:
-            msg = f"{source}: skyway.max_range_m must be a number > 0, got {meta['max_range_m']!r}"
-            raise MapError(msg)
+    for key, least, strict in (("max_range_m", 0.0, True), ("fly_clearance_m", 0.0, False),
+                               ("arrive_tolerance_m", 0.0, True), ("pad_radius_m", 0.0, True)):
+        if key in meta:
+            r = _number(meta[key])
+            if r is None or r < least or (strict and r == least):
+                msg = (f"{source}: skyway.{key} must be a number {'>' if strict else '>='} "
+                       f"{least:g}, got {meta[key]!r}")
+                raise MapError(msg)
     return meta
 
 
@@ -261,10 +264,12 @@ def parse_collection(raw: object, *, source: str = "map") -> CityMap:
         for r in z_rows
     )
     name = meta.get("name") or Path(source).stem
-    max_range = _number(meta.get("max_range_m"))
     return CityMap(
         name=str(name), origin=origin, buildings=buildings, no_fly=zones, source=source,
-        drone=meta.get("drone"), max_range_m=max_range,
+        drone=meta.get("drone"), max_range_m=_number(meta.get("max_range_m")),
+        fly_clearance_m=_number(meta.get("fly_clearance_m")),
+        arrive_tolerance_m=_number(meta.get("arrive_tolerance_m")),
+        pad_radius_m=_number(meta.get("pad_radius_m")),
     )
 
 
@@ -412,8 +417,9 @@ def map_to_geojson(
     meta: dict[str, Any] = {"name": city.name, "origin": list(city.origin)}
     if city.drone is not None:
         meta["drone"] = city.drone
-    if city.max_range_m is not None:
-        meta["max_range_m"] = city.max_range_m
+    for key in ("max_range_m", *FLIGHT_DEFAULTS):
+        if getattr(city, key) is not None:
+            meta[key] = getattr(city, key)
     meta.update(extra or {})
     return {"type": "FeatureCollection", "skyway": meta, "features": features}
 

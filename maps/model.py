@@ -88,6 +88,11 @@ class NoFlyZone:
     applicability: tuple[Mapping[str, Any], ...] = field(default=(), compare=False)
 
 
+# The map-level flight defaults (CityMap fields, "skyway" members and network graph
+# attributes of these names; docs/maps.md).
+FLIGHT_DEFAULTS = ("fly_clearance_m", "arrive_tolerance_m", "pad_radius_m")
+
+
 @dataclass(frozen=True, slots=True)
 class CityMap:
     """A loaded, validated map in its local frame."""
@@ -99,3 +104,9 @@ class CityMap:
     source: str = ""  # file or bundled name it came from, for messages
     drone: str | None = None  # the map's default drone profile ("skyway": {"drone": ...})
     max_range_m: float | None = None  # the map's default network range ("skyway" member)
+    # How a vehicle flies it by default, where its scale is not a city's (docs/maps.md): the
+    # height above the roofs, how near a rooftop's fly point counts as there, and the radius
+    # of the pad disc around a rooftop's node point that the simulators land on.
+    fly_clearance_m: float | None = None
+    arrive_tolerance_m: float | None = None
+    pad_radius_m: float | None = None

@@ -76,7 +76,7 @@ from maps.los import (
     segments_of,
     witnessed,
 )
-from maps.model import CityMap, MapError
+from maps.model import FLIGHT_DEFAULTS, CityMap, MapError
 from maps.pads import without_chargers
 from maps.roofs import roofs_of
 from maps.shadow import near_taller, shadowed
@@ -102,7 +102,8 @@ def build_network(
 
     Nodes are building ids with ``x, y, z, name, pad, mission_pad, building``; edges carry
     ``length`` (3D metres, the weight) and ``length_xy``. Graph attributes: ``name``, ``origin``,
-    ``width_m``, ``clearance_m``, ``max_range_m``, ``no_fly``, ``candidate_pairs`` (pairs within
+    ``width_m``, ``clearance_m``, ``max_range_m``, ``no_fly``, the map's ``FLIGHT_DEFAULTS``
+    that it sets, ``candidate_pairs`` (pairs within
     range that were tested) and ``build_s`` (seconds this construction took).
 
     Tuning knobs that do not change the result: ``chunk_pairs`` bounds memory, ``piece_m`` is
@@ -149,6 +150,9 @@ def _build(
                  clearance_m=float(clearance_m),
                  max_range_m=None if max_range_m is None else float(max_range_m),
                  no_fly=tuple(city.no_fly))
+    for key in FLIGHT_DEFAULTS:
+        if getattr(city, key) is not None:
+            G.graph[key] = float(getattr(city, key))
     for n in nodes.tolist():
         bld = buildings[n]
         G.add_node(bld.id, x=float(xy[n, 0]), y=float(xy[n, 1]), z=float(bld.height),

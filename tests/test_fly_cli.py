@@ -81,6 +81,30 @@ def test_fly_on_sim_prints_the_summary_and_keeps_a_log(
     assert "no flight log" in capsys.readouterr().err
 
 
+def test_fly_on_sim_over_the_testbed_flies_at_the_tables_scale(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The testbed's own flight defaults (docs/maps.md): 40 cm over 24 cm roofs, pads a 10 cm
+    disc. With a city's 2 m and 2 m the drone flew 3 m over the table and touched down on the
+    higher tower T1 (no charger) when it meant T2; now it charges at T2 and lands on H."""
+    monkeypatch.setenv("SKYWAY_DATA_DIR", str(tmp_path))
+    code = main(["fly", "--map", "testbed", "--from", "A", "--to", "H", "--json"])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    out = json.loads(cap.out)
+    assert out["delivered"] is True and out["path"][-1] == "H", out
+    assert all(s["soc_depart"] > s["soc_arrive"] for s in out["stops"]), out["stops"]
+    records = read_log(Path(out["flight_log"]))
+    tops = {"A": 0.2, "T1": 1.2, "T2": 1.0, "H": 0.25}  # roof heights of the path's nodes
+    highest = max(r["z"] for r in records if r.get("kind") == "progress")
+    assert highest <= max(tops[n] for n in out["path"]) + 0.4 + 0.05, highest
+    for r in records:
+        if r.get("kind") in ("stop_reached", "delivered"):
+            assert r["offset_m"] <= 0.05, r  # within the arrival tolerance: on its pad
+            if r["kind"] == "stop_reached":
+                assert r["z"] == pytest.approx(tops[r["node"]], abs=0.01), r  # its own roof
+
+
 def test_fly_exit_codes(delivery: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                         capsys: pytest.CaptureFixture[str]) -> None:
     _graph, _profile, req, _plan = delivery

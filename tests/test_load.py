@@ -198,6 +198,24 @@ def test_round_trip_through_geojson(tmp_path: Path) -> None:
     assert [(z.id, z.ceiling) for z in back.no_fly] == [(z.id, z.ceiling) for z in city.no_fly]
     assert (back.drone, back.max_range_m, back.origin) == (city.drone, city.max_range_m,
                                                            city.origin)
+    flight = (city.fly_clearance_m, city.arrive_tolerance_m, city.pad_radius_m)
+    assert flight == (0.4, 0.05, 0.1)  # the table's scale, not a city's
+    assert (back.fly_clearance_m, back.arrive_tolerance_m, back.pad_radius_m) == flight
+
+
+def test_the_maps_flight_defaults_ride_on_its_network() -> None:
+    """The testbed's are graph attributes of its network; Sydney sets none (a city's defaults)."""
+    from gcs.runner import runner_options
+
+    tb = load_map("testbed")
+    g = build_network(tb, width_m=0.1, max_range_m=tb.max_range_m)
+    assert (g.graph["fly_clearance_m"], g.graph["arrive_tolerance_m"],
+            g.graph["pad_radius_m"]) == (0.4, 0.05, 0.1)
+    opts = runner_options(g)
+    assert (opts.clearance_m, opts.arrive_tolerance_m) == (0.4, 0.05)
+    assert runner_options(g, clearance_m=0.7).clearance_m == 0.7  # --fly-clearance wins
+    syd = load_map("sydney-cbd")
+    assert (syd.fly_clearance_m, syd.arrive_tolerance_m, syd.pad_radius_m) == (None, None, None)
 
 
 # --- validation: every error names the culprit --------------------------------------------
@@ -265,6 +283,12 @@ BAD: list[tuple[str, Any, str]] = [
     ("not-a-feature", lambda r: r["features"].append([1, 2]), r"feature 3: not a GeoJSON Feature"),
     ("bad-origin", lambda r: r["skyway"].update(origin=[500, 0]), r"skyway.origin must be"),
     ("bad-range", lambda r: r["skyway"].update(max_range_m=-5), r"skyway.max_range_m"),
+    ("bad-clearance", lambda r: r["skyway"].update(fly_clearance_m=-0.1),
+     r"skyway.fly_clearance_m must be a number >= 0, got -0.1"),
+    ("bad-tolerance", lambda r: r["skyway"].update(arrive_tolerance_m=0),
+     r"skyway.arrive_tolerance_m must be a number > 0, got 0"),
+    ("bad-pad-radius", lambda r: r["skyway"].update(pad_radius_m="wide"),
+     r"skyway.pad_radius_m must be a number > 0, got 'wide'"),
     ("no-buildings", lambda r: r.update(features=r["features"][2:]), r"the map has no buildings"),
     ("not-collection", lambda r: r.update(type="Feature"),
      r"not GeoJSON: want a FeatureCollection"),

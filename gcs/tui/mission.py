@@ -105,7 +105,7 @@ class MissionControl:
     async def _job(self, slot: VehicleSlot, plan: Plan, request: Request, planner: str) -> None:
         from gcs.cmd_fly import log_writer
         from gcs.flightlog import FlightLog
-        from gcs.runner import MissionError, MissionRunner, RunnerOptions
+        from gcs.runner import MissionError, MissionRunner, runner_options
         from gcs.vehicle_setup import choose_roof_landing
 
         app = self.app
@@ -114,7 +114,7 @@ class MissionControl:
                                    float(app.graph.nodes[request.source]["z"]))
         runner = MissionRunner(slot.vehicle, app.graph, app.profile, plan, request,
                                planner=planner,
-                               options=RunnerOptions(roof_landing=roof.policy))
+                               options=runner_options(app.graph, roof_landing=roof.policy))
         def post(ev: Event) -> None:
             app.post_message(MissionEvent(ev))
 

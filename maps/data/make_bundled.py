@@ -268,6 +268,11 @@ def testbed() -> dict[str, Any]:
             "origin": list(TESTBED_ORIGIN),
             "drone": "tello-demo",
             "max_range_m": 1.5,
+            # 24 cm roofs 0.2-1.2 m high: fly 40 cm over them (a Tello sees its mission pads
+            # from 0.3-1.2 m), arrive within 5 cm of a roof's centre, land on a 10 cm disc.
+            "fly_clearance_m": 0.4,
+            "arrive_tolerance_m": 0.05,
+            "pad_radius_m": 0.1,
             "scale": "map metres are tabletop metres: a Tello backend flies x100 in cm",
             "note": "indoor tabletop test bed after the seed paper's: a 3 m x 2 m table, ten model "
                     "rooftops 0.2-1.2 m high, Tello EDU mission pads 1-8 on eight of them, three "
