@@ -36,8 +36,11 @@ def free_port(kind: int) -> int:
 def spawn(listen: str) -> tuple[subprocess.Popen[str], str]:
     """Start ``skyway sim mavlink``; returns the process and the URL it printed first."""
     proc = subprocess.Popen(
+        # The test bed's no-fly zones for the fence, flown by the client's own drone: the map's
+        # tello-demo drains 20 %/s, which at 20x is 4 SoC per wall second, and its battery
+        # failsafe (LAND) would end a take-off that a loaded machine watches a little late.
         [sys.executable, "-m", "gcs", "sim", "mavlink", "--listen", listen, "--map", "testbed",
-         "--speedup", "20", "--ready-after", "0.5", "--fence", "--json"],
+         "--drone", PROFILE.name, "--speedup", "20", "--ready-after", "0.5", "--fence", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
