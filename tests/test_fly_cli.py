@@ -20,6 +20,7 @@ import pytest
 
 from gcs.cli import main
 from gcs.flightlog import read_log
+from maps.load import load_map
 from planners.energy import DroneProfile
 from planners.plan import Plan, Request
 from tests.helpers_flights import sydney_network, two_stop_request
@@ -95,7 +96,7 @@ def test_fly_on_sim_over_the_testbed_flies_at_the_tables_scale(
     assert out["delivered"] is True and out["path"][-1] == "H", out
     assert all(s["soc_depart"] > s["soc_arrive"] for s in out["stops"]), out["stops"]
     records = read_log(Path(out["flight_log"]))
-    tops = {"A": 0.2, "T1": 1.2, "T2": 1.0, "H": 0.25}  # roof heights of the path's nodes
+    tops = {b.id: b.height for b in load_map("testbed").buildings}  # roof heights
     highest = max(r["z"] for r in records if r.get("kind") == "progress")
     assert highest <= max(tops[n] for n in out["path"]) + 0.4 + 0.05, highest
     for r in records:
