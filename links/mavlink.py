@@ -25,6 +25,7 @@ import contextlib
 import dataclasses
 import math
 import re
+import threading
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
@@ -126,6 +127,9 @@ class MavlinkVehicle(Vehicle):
         self._snap_at = 0.0  # monotonic seconds when the snapshot was made
         self._listeners: list[tuple[Callable[[StatusText], None], asyncio.AbstractEventLoop]] = []
         self._speed_mps: float | None = None
+        # The reader applies a message and snapshots it under this lock, so whoever sees the
+        # state change (``_seen``) also sees it in ``telemetry``.
+        self._lock = threading.RLock()
 
     @property
     def ground_amsl(self) -> float | None:
@@ -158,6 +162,10 @@ class MavlinkVehicle(Vehicle):
 
     # --- the reader thread ------------------------------------------------------------------
     def _tick(self, link: SocketLink) -> None:
+        with self._lock:
+            self._tick_locked(link)
+
+    def _tick_locked(self, link: SocketLink) -> None:
         ok = self.link_ok
         if self._was_ok and not ok:
             link.drop()  # TCP: reconnect; UDP: keep listening
@@ -167,6 +175,17 @@ class MavlinkVehicle(Vehicle):
         self._was_ok = ok
 
     def _handle(self, m: Msg) -> bool:
+        with self._lock:
+            return self._handle_locked(m)
+
+    def _seen(self, done: Callable[[], bool]) -> Callable[[], bool]:
+        """``done`` evaluated between two messages, never halfway through applying one."""
+        def check() -> bool:
+            with self._lock:
+                return done()
+        return check
+
+    def _handle_locked(self, m: Msg) -> bool:
         t = m.get_type()
         src = m.get_srcSystem()
         if t == "HEARTBEAT":
@@ -254,7 +273,8 @@ class MavlinkVehicle(Vehicle):
     ) -> int:
         """COMMAND_LONG, acknowledged (see ``Commander.command``)."""
         return await self.cmd.command(command, *params, name=name, retries=retries,
-                                      timeout_s=timeout_s, effect=effect)
+                                      timeout_s=timeout_s,
+                                      effect=None if effect is None else self._seen(effect))
 
     async def _wait_until(
         self, command: str, done: Callable[[], bool], budget_s: float, *,
@@ -264,6 +284,7 @@ class MavlinkVehicle(Vehicle):
         st = self.state
         t0 = st.time_s
         w0 = time.monotonic()
+        done = self._seen(done)
         while not done():
             self._check_link(command)
             if st.mode in abort_modes:
