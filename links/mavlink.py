@@ -1,7 +1,8 @@
 """The MAVLink backend: fly an ArduCopter (SITL, a real one, or ``skyway sim mavlink``).
 
 ``MavlinkVehicle`` is the ``Vehicle``: connect and readiness, arming, GUIDED flight, land, RTL,
-battery reset, parameters; the transport (``links.mavlink_link``), the typed state
+battery reset, parameters; the transport (``links.mavlink_link``), what the vehicle has said
+(``links.mavlink_reader``: heartbeat, state, telemetry), the typed state
 (``links.mavlink_state``), the requests (``links.mavlink_commands``) and the mission and fence
 transfer (``links.mavlink_missions``) are its parts.
 
@@ -22,10 +23,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import math
 import re
-import threading
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
@@ -41,9 +40,10 @@ from links.mavlink_commands import (
     SimParams,
     check_connected,
 )
-from links.mavlink_link import MavTransport, SocketLink
+from links.mavlink_link import MavTransport
 from links.mavlink_missions import MissionTransfer
-from links.mavlink_state import GroundFrame, MavState, apply
+from links.mavlink_reader import VehicleView
+from links.mavlink_state import GroundFrame, MavState
 from links.mavproto import MODE_NUMBERS, Msg, signing_key_from
 from links.vehicle import (
     CommandDenied,
@@ -71,9 +71,6 @@ POS_ONLY = (
     | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
     | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 )
-# Messages that change what ``telemetry`` shows.
-SNAPSHOT_ON = frozenset({"GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE", "HOME_POSITION",
-                         "SYS_STATUS", "BATTERY_STATUS", "EKF_STATUS_REPORT", "GPS_RAW_INT"})
 MIN_WAIT_WALL_S = 2.5  # state confirmed by a 1 Hz heartbeat needs this long at least
 CONNECT_TIMEOUT_S = 90.0  # a SITL cold boot (EKF origin, GPS, position) at speedup 1..5
 EKF_REPORT_GRACE_S = 3.0  # wait this long for EKF_STATUS_REPORT once all else is ready
@@ -102,17 +99,16 @@ class MavlinkVehicle(Vehicle):
         self.opts = opts
         self.tx = MavTransport(self.url, conn_str, signing_key=opts.signing_key,
                                require_signing=opts.require_signing)
-        self.tx.handler = self._handle
-        self.tx.tick = self._tick
         self.state = MavState(lat=opts.origin.lat, lon=opts.origin.lon)
         self.frames = GroundFrame(
             LocalFrame(Origin(opts.origin.lat, opts.origin.lon, 0.0)), self.state,
             opts.ground_amsl,
         )
-        self.target_system = 0
-        self.target_component = 0
-        self.autopilot: int | None = None
-        self.vehicle_type: int | None = None
+        self.view = VehicleView(self.state, self.frames,
+                                heartbeat_timeout_s=opts.heartbeat_timeout_s,
+                                on_return=lambda: self.cmd.configure_nowait())
+        self.tx.handler = self.view.handle
+        self.tx.tick = self.view.tick
         self.gcs_failsafe: bool = False  # FS_GCS_ENABLE confirmed by the vehicle
         self.cmd = Commander(self.tx, self.state, self._target, self._check_link,
                              lambda: self.link_ok)
@@ -121,15 +117,7 @@ class MavlinkVehicle(Vehicle):
             self.frames.to_local, self.frames.home_amsl)
         self.fence: MissionTransfer = self.missions
         self.sim: SimParams = SimParams(self.tx, self.cmd)
-        self._last_hb = 0.0
-        self._was_ok = False
-        self._snap: Telemetry | None = None
-        self._snap_at = 0.0  # monotonic seconds when the snapshot was made
-        self._listeners: list[tuple[Callable[[StatusText], None], asyncio.AbstractEventLoop]] = []
         self._speed_mps: float | None = None
-        # The reader applies a message and snapshots it under this lock, so whoever sees the
-        # state change (``_seen``) also sees it in ``telemetry``.
-        self._lock = threading.RLock()
 
     @property
     def ground_amsl(self) -> float | None:
@@ -155,82 +143,24 @@ class MavlinkVehicle(Vehicle):
         self.tx.start(self.opts.tlog)
 
     def _target(self) -> tuple[int, int]:
-        return self.target_system, self.target_component
+        return self.view.target_system, self.view.target_component
 
     def _send(self, msg: Msg) -> None:
         self.tx.send(msg)
 
-    # --- the reader thread ------------------------------------------------------------------
-    def _tick(self, link: SocketLink) -> None:
-        with self._lock:
-            self._tick_locked(link)
+    @property
+    def autopilot(self) -> int | None:
+        """MAV_AUTOPILOT_* of the vehicle's heartbeat (None before the first)."""
+        return self.view.autopilot
 
-    def _tick_locked(self, link: SocketLink) -> None:
-        ok = self.link_ok
-        if self._was_ok and not ok:
-            link.drop()  # TCP: reconnect; UDP: keep listening
-            self.state.forget_readiness()
-            if self._snap is not None:
-                self._snapshot()
-        self._was_ok = ok
-
-    def _handle(self, m: Msg) -> bool:
-        with self._lock:
-            return self._handle_locked(m)
-
-    def _seen(self, done: Callable[[], bool]) -> Callable[[], bool]:
-        """``done`` evaluated between two messages, never halfway through applying one."""
-        def check() -> bool:
-            with self._lock:
-                return done()
-        return check
-
-    def _handle_locked(self, m: Msg) -> bool:
-        t = m.get_type()
-        src = m.get_srcSystem()
-        if t == "HEARTBEAT":
-            if m.type == mavlink.MAV_TYPE_GCS or m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
-                return False
-            if self.target_system == 0:
-                self.target_system, self.target_component = src, m.get_srcComponent()
-            if src != self.target_system or m.get_srcComponent() != self.target_component:
-                return False
-            returning = not self.link_ok and self._last_hb > 0
-            self._last_hb = time.monotonic()
-            self.autopilot, self.vehicle_type = m.autopilot, m.type
-            apply(self.state, m)
-            if returning:
-                self.cmd.configure_nowait()
-            self._snapshot()
-            return True
-        if self.target_system and src != self.target_system:
-            return False
-        apply(self.state, m)
-        if t == "HOME_POSITION":
-            self.frames.learn_ground()
-        if t in SNAPSHOT_ON:
-            self._snapshot()
-        elif t == "STATUSTEXT":
-            text = self.state.texts[-1]
-            for cb, loop in list(self._listeners):
-                with contextlib.suppress(RuntimeError):  # that loop has closed
-                    loop.call_soon_threadsafe(cb, text)
-        return True
-
-    def _snapshot(self) -> None:
-        st = self.state
-        x, y, z = self.frames.vehicle_local()
-        self._snap = Telemetry(
-            time_s=st.time_s, x=x, y=y, z=z, lat=st.lat, lon=st.lon, alt=st.alt,
-            heading_deg=st.heading, speed_mps=st.speed, soc=st.soc, voltage=st.voltage,
-            armed=st.armed, mode=st.mode, landed=st.landed, gps_ok=st.gps_ok,
-            ekf_ok=st.ekf_ok, heartbeat_age_s=0.0, link_ok=True,
-        )
-        self._snap_at = time.monotonic()
+    @property
+    def vehicle_type(self) -> int | None:
+        """MAV_TYPE_* of the vehicle's heartbeat (None before the first)."""
+        return self.view.vehicle_type
 
     def subscribe_status(self, callback: Callable[[StatusText], None]) -> None:
         """Call ``callback`` on the running loop with every STATUSTEXT from now on."""
-        self._listeners.append((callback, asyncio.get_running_loop()))
+        self.view.subscribe_status(callback)
 
     @property
     def status_texts(self) -> list[StatusText]:
@@ -241,27 +171,17 @@ class MavlinkVehicle(Vehicle):
     @property
     def heartbeat_age_s(self) -> float:
         """Seconds since the vehicle's last heartbeat (inf before the first)."""
-        return time.monotonic() - self._last_hb if self._last_hb else math.inf
+        return self.view.heartbeat_age_s
 
     @property
     def link_ok(self) -> bool:
         """A heartbeat within ``opts.heartbeat_timeout_s``."""
-        return self.heartbeat_age_s <= self.opts.heartbeat_timeout_s
+        return self.view.link_ok
 
     @property
     def telemetry(self) -> Telemetry | None:
         """The latest position snapshot with the link's health now."""
-        snap = self._snap
-        if snap is None:
-            return None
-        age = self.heartbeat_age_s
-        lag = (time.monotonic() - self._snap_at) * self.state.clock_rate()
-        if age <= self.opts.heartbeat_timeout_s:
-            return dataclasses.replace(snap, heartbeat_age_s=age, link_ok=True, lag_s=lag)
-        # silent vehicle: its readiness is unknown until it speaks again (it may have rebooted)
-        return dataclasses.replace(
-            snap, heartbeat_age_s=age, link_ok=False, gps_ok=False, ekf_ok=False, lag_s=lag
-        )
+        return self.view.telemetry
 
     def _check_link(self, command: str) -> None:
         check_connected(self.url, self.tx.thread is not None, self.link_ok,
@@ -274,7 +194,7 @@ class MavlinkVehicle(Vehicle):
         """COMMAND_LONG, acknowledged (see ``Commander.command``)."""
         return await self.cmd.command(command, *params, name=name, retries=retries,
                                       timeout_s=timeout_s,
-                                      effect=None if effect is None else self._seen(effect))
+                                      effect=None if effect is None else self.view.seen(effect))
 
     async def _wait_until(
         self, command: str, done: Callable[[], bool], budget_s: float, *,
@@ -284,7 +204,7 @@ class MavlinkVehicle(Vehicle):
         st = self.state
         t0 = st.time_s
         w0 = time.monotonic()
-        done = self._seen(done)
+        done = self.view.seen(done)
         while not done():
             self._check_link(command)
             if st.mode in abort_modes:
@@ -305,7 +225,7 @@ class MavlinkVehicle(Vehicle):
         if self.tx.thread is None:
             self._start_thread()
         deadline = time.monotonic() + timeout_s
-        while self._last_hb == 0.0:
+        while self.view.last_hb == 0.0:
             if time.monotonic() > deadline:
                 raise LinkTimeout(self.url, "connect", f"no heartbeat within {timeout_s:g} s")
             await asyncio.sleep(0.02)
@@ -354,8 +274,8 @@ class MavlinkVehicle(Vehicle):
                 next_ask = now + 2.0
                 self.cmd.configure_nowait()
             await asyncio.sleep(0.05)
-        if self._snap is None:
-            self._snapshot()
+        if not self.view.has_snapshot:
+            self.view.snapshot()
 
     async def close(self) -> None:
         """Stop the reader thread, close the socket and the tlog."""
@@ -430,8 +350,8 @@ class MavlinkVehicle(Vehicle):
     def _send_target(self, x: float, y: float, z: float) -> None:
         lat, lon, rel = self.frames.to_global(x, y, z)
         self._send(self.tx.mav.set_position_target_global_int_encode(
-            int(self.state.time_s * 1000) & 0xFFFFFFFF, self.target_system,
-            self.target_component, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POS_ONLY,
+            int(self.state.time_s * 1000) & 0xFFFFFFFF, *self._target(),
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POS_ONLY,
             round(lat * 1e7), round(lon * 1e7), rel, 0, 0, 0, 0, 0, 0, 0, 0,
         ))
 
@@ -473,7 +393,7 @@ class MavlinkVehicle(Vehicle):
         await self._wait_until("land", lambda: st.landed is LandedState.ON_GROUND, budget)
         with contextlib.suppress(LinkTimeout):
             await self._wait_until("land", lambda: not st.armed, 1e9, wall_s=3.0)
-        self._snapshot()
+        self.view.snapshot()
 
     async def return_home(self) -> None:
         """RTL; returns once accepted."""

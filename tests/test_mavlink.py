@@ -77,7 +77,7 @@ def test_delivery_pattern(transport: str) -> None:
             try:
                 assert v.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
                 assert v.vehicle_type == mavlink.MAV_TYPE_QUADROTOR
-                assert (v.target_system, v.target_component) == (1, 1)
+                assert (v.view.target_system, v.view.target_component) == (1, 1)
                 t = v.telemetry
                 assert t is not None and t.soc == 0.6
                 await v.arm()
@@ -396,8 +396,8 @@ def test_backend_reader_survives_fuzz() -> None:
     assert v.feed(good) == 0
     v.feed(bytes(300))
     assert v.feed(good + pos) == 2
-    assert v.target_system == 1 and v.state.mode == "GUIDED" and v.state.armed
-    t = v._snap
+    assert v.view.target_system == 1 and v.state.mode == "GUIDED" and v.state.armed
+    t = v.telemetry
     assert t is not None and t.alt == pytest.approx(5.0)
 
 

@@ -35,7 +35,7 @@ def test_two_sitl_vehicles_fly_at_once(pair: list[Sitl]) -> None:
         try:
             await asyncio.gather(*(v.connect() for v in vs))
             assert all(isinstance(v, MavlinkVehicle) for v in vs)
-            assert [v.target_system for v in vs if isinstance(v, MavlinkVehicle)] == [2, 3]
+            assert [v.view.target_system for v in vs if isinstance(v, MavlinkVehicle)] == [2, 3]
             t0, t1 = (v.telemetry for v in vs)
             assert t0 is not None and t1 is not None
             # one map frame for both: the second stands 30 m east of the first
