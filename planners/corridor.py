@@ -84,12 +84,16 @@ def corridor(
         ds = nx.single_source_dijkstra_path_length(sub, src, weight="length")
         dd = nx.single_source_dijkstra_path_length(sub, dst, weight="length")
     arcs: list[tuple[str, str, float]] = []
-    for u, v, d in sub.edges(data=True):
-        length = float(d["length"])
-        if length * per_m > full + 1e-12:
+    # In corridor order, then the network's own neighbour order: a subgraph view iterates a
+    # set of names (string hashing, PYTHONHASHSEED), and the MILP's rows follow the arcs.
+    for a in nodes:
+        if a == dst:
             continue
-        for a, b in ((u, v), (v, u)):
-            if b == src or a == dst or a not in keep or b not in keep:
+        for b, d in G.adj[a].items():
+            if b == src or b not in keep:
+                continue
+            length = float(d["length"])
+            if length * per_m > full + 1e-12:
                 continue
             if (max_flight_m is not None and (a, b) not in must
                     and ds.get(a, float("inf")) + length + dd.get(b, float("inf"))

@@ -8,12 +8,15 @@ lies in the corridor, milp arrives no later.
 from __future__ import annotations
 
 import dataclasses
+from typing import cast
 
+import networkx as nx
 import pytest
 
 from maps.network import build_network
 from maps.synth import synth_city
 from planners.corridor import corridor
+from planners.energy import DroneProfile, flight_soc
 from planners.matrix import DRONES, Cell, cell_requests
 from planners.milp_corridor import CorridorMilpPlanner
 from planners.plan import Plan, Request
@@ -89,3 +92,66 @@ def test_flow_form_agrees_with_the_checker_and_mixed(
         assert verify(mi, g, profile, r) == [], r  # type: ignore[arg-type]
         if milp.last_corridor is not None and milp.last_corridor.holds(mx.path):
             assert mi.arrive_s <= mx.arrive_s + 1e-6, (r, mi.arrive_s, mx.arrive_s)
+
+
+_CORRIDOR_ARCS = """
+import hashlib, sys
+from maps.network import build_network
+from maps.synth import synth_city
+from planners.corridor import corridor
+from planners.matrix import DRONES, Cell, cell_requests
+from planners.registry import make_planner
+c = synth_city(120, seed=3)
+graph = build_network(c, width_m=2.0, max_range_m=c.max_range_m)
+profile, payload = DRONES["slow-charge"]
+g, reqs = cell_requests(Cell(city="t", graph=graph, profile=profile, busy_fraction=0.3,
+                             max_payload_kg=payload, requests=6, seed=5))
+mixed = make_planner("mixed", g, profile)
+out = []
+for r in reqs:
+    mx = mixed.plan(r)
+    if hasattr(mx, "path"):
+        cor = corridor(g, profile, r, [list(mx.path)], max_flight_m=1e9)
+        out.append(repr((cor.nodes, cor.arcs)))
+print(len(out), hashlib.sha256("".join(out).encode()).hexdigest())
+"""
+
+
+def test_corridor_arcs_do_not_depend_on_string_hashing() -> None:
+    # The MILP's rows follow the corridor's arcs; a networkx subgraph view iterates a set of
+    # names, whose order changes with PYTHONHASHSEED, and so did the MILP's plans.
+    import os
+    import subprocess
+    import sys
+
+    got = []
+    for seed in ("1", "2"):
+        env = {**os.environ, "PYTHONHASHSEED": seed}
+        run = subprocess.run([sys.executable, "-c", _CORRIDOR_ARCS], env=env, text=True,
+                             capture_output=True, timeout=120, check=True)
+        got.append(run.stdout.split())
+    assert int(got[0][0]) >= 3  # some corridors were built
+    assert got[0] == got[1]
+
+
+def test_corridor_arcs_are_every_flyable_edge_between_its_rooftops_both_ways(
+        cell: tuple[object, object, list[Request]]) -> None:
+    g = cast("nx.Graph", cell[0])
+    profile = cast(DroneProfile, cell[1])
+    mixed = make_planner("mixed", g, profile)
+    checked = 0
+    for r in cell[2][:6]:
+        mx = mixed.plan(r)
+        if not isinstance(mx, Plan):
+            continue
+        cor = corridor(g, profile, r, [list(mx.path)], max_flight_m=1e9)
+        keep = set(cor.nodes)
+        want = {(a, b) for a in keep for b in g[a]
+                if b in keep and b != r.source and a != r.destination
+                and flight_soc(profile, float(g[a][b]["length"]), r.payload_kg)
+                <= 1.0 - profile.reserve + 1e-12}
+        arcs = [(u, v) for u, v, _ in cor.arcs]
+        assert len(arcs) == len(set(arcs))
+        assert set(arcs) == want
+        checked += 1
+    assert checked >= 3
