@@ -73,10 +73,11 @@ def condensed(rows: list[CellStats]) -> str:
         f"{n} missed, gap" for n in names if n != "exact"]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for (c, d, b), cell in by.items():
+        # A back-end that did not run on this cell (milp beyond --milp-sizes) shows a dash.
         ms = [f"{cell[n].median_ms:.1f} / {cell[n].p95_ms:.1f} / {cell[n].max_ms:.1f}"
-              for n in names]
+              if n in cell else "-" for n in names]
         gaps = [f"{cell[n].misses}, {round(100 * (cell[n].mean_gap or 0.0), 2) + 0.0:.2f}%"
-                for n in names if n != "exact"]
+                if n in cell else "-" for n in names if n != "exact"]
         out.append("| " + " | ".join([c, d, f"{100 * b:.0f}%", *ms, *gaps]) + " |")
     return "\n".join(out)
 
