@@ -70,7 +70,8 @@ def condensed(rows: list[CellStats]) -> str:
         by.setdefault((r.city, r.drone, r.busy_fraction), {})[r.planner] = r
     names = list(dict.fromkeys(r.planner for r in rows))
     head = ["city", "drone", "busy"] + [f"{n} ms (med / p95 / max)" for n in names] + [
-        f"{n} missed, gap" for n in names if n != "exact"]
+        f"{n} missed, gap" for n in names if n != "exact"] + ["exact set-up ms"] * (
+        "exact" in names)
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for (c, d, b), cell in by.items():
         # A back-end that did not run on this cell (milp beyond --milp-sizes) shows a dash.
@@ -78,7 +79,8 @@ def condensed(rows: list[CellStats]) -> str:
               if n in cell else "-" for n in names]
         gaps = [f"{cell[n].misses}, {round(100 * (cell[n].mean_gap or 0.0), 2) + 0.0:.2f}%"
                 if n in cell else "-" for n in names if n != "exact"]
-        out.append("| " + " | ".join([c, d, f"{100 * b:.0f}%", *ms, *gaps]) + " |")
+        setup = [f"{cell['exact'].setup_ms:.0f}"] if "exact" in names else []
+        out.append("| " + " | ".join([c, d, f"{100 * b:.0f}%", *ms, *gaps, *setup]) + " |")
     return "\n".join(out)
 
 

@@ -137,8 +137,9 @@ class ExactPlanner:
     rooftops a bound may leave for the search to use a subnetwork's tables (0: always the full
     ones); ``hops`` adds the reverse search over landings (planners.exact_bound) to the bound
     on trips that need more than ``hop_landings`` landings (below, it costs more than it saves),
-    and a first trial ``hop_trial`` above its floor.
-    None of them changes the answer, only how fast it comes.
+    and a first trial ``hop_trial`` above its floor; ``network_hops`` gives that search the
+    hops' network lengths (planners.exact_hops, built once per network) instead of straight
+    lines. None of them changes the answer, only how fast it comes.
     """
 
     name = "exact"
@@ -147,7 +148,7 @@ class ExactPlanner:
         self, graph: Any, profile: DroneProfile, *, max_labels: int = 2_000_000,
         upper_bound: bool = True, weight: float = 1.5, subnetwork: float = 0.5,
         trials: tuple[float, ...] = (0.08, 0.2), hops: bool = True, hop_landings: float = 3.0,
-        hop_trial: float = 0.02,
+        hop_trial: float = 0.02, network_hops: bool = True,
     ) -> None:
         self.idx: NetworkIndex = network_index(graph, profile)
         self.profile = profile
@@ -159,11 +160,17 @@ class ExactPlanner:
         self.hop_trial = hop_trial
         self._paper = PaperPlanner(graph, profile)
         self._ranged = RangeReach(self.idx)
-        self._labels = LabelSearch(self.idx, profile, hops=hops, min_landings=hop_landings)
+        self._labels = LabelSearch(self.idx, profile, hops=hops, min_landings=hop_landings,
+                                   network_hops=network_hops)
 
     def plan(self, request: Request) -> PlanResult:
         """The earliest-arrival plan for ``request``, or why there is none."""
         return timed(self.name, request, self._plan)
+
+    def prepare(self) -> None:
+        """Build the hop table (planners.exact_hops) now, once per network: a long trip's
+        first plan would build it otherwise. A ground station calls this as it loads a map."""
+        self._labels.prepare()
 
     # -- the search ---------------------------------------------------------------------------
 

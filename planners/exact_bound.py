@@ -122,14 +122,23 @@ class HopCosts:
 def hop_potential(
     xyz: np.ndarray, costs: HopCosts, *, dst: int, to_dst: np.ndarray,
     from_src: np.ndarray | None, stops: np.ndarray, max_pairs: int,
+    pairs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, subnetwork: bool = True,
 ) -> np.ndarray | None:
     """H per node (module docstring): least sum of hop costs to ``dst`` landing only on
     ``stops`` (a bool mask), infinity elsewhere and where no hop path exists.
 
     ``to_dst`` / ``from_src``: lower bounds on each node's network distance to the destination
-    and from the source (``from_src`` may be None). None when the hop pairs would exceed
-    ``max_pairs`` (too costly to be worth it): the caller keeps its other bound.
+    and from the source (``from_src`` may be None). ``pairs``: every pair of rooftops a hop
+    may join with its network distance (planners.exact_hops), the hop lengths, with
+    ``to_dst`` and ``from_src`` used only when ``subnetwork`` says they are a subnetwork's
+    (the network's own are no tighter than those distances); without it, the pairs within a
+    hop's reach in a straight line, and None when they would exceed ``max_pairs`` (too costly
+    to be worth it): the caller keeps its other bound.
     """
+    if pairs is not None:
+        return _network_potential(costs, dst=dst, to_dst=to_dst if subnetwork else None,
+                                  from_src=from_src if subnetwork else None, stops=stops,
+                                  pairs=pairs)
     nodes = np.flatnonzero(stops)
     nodes = np.concatenate([nodes[nodes != dst], [dst]])
     n = len(nodes)
@@ -142,12 +151,12 @@ def hop_potential(
     area = max(float(span[0]) * float(span[1]), 1.0)
     if n * n * min(math.pi * radius * radius / area, 1.0) > 2 * max_pairs:
         return None
-    pairs = cKDTree(pts).query_pairs(radius * (1 + 1e-12), output_type="ndarray")
-    if len(pairs) > max_pairs:
+    near = cKDTree(pts).query_pairs(radius * (1 + 1e-12), output_type="ndarray")
+    if len(near) > max_pairs:
         return None
     # A hop costs the same both ways but for the last one, into the destination (the last
     # index, so always b): one undirected edge per pair, searched from the destination.
-    a, b = pairs[:, 0], pairs[:, 1]
+    a, b = near[:, 0], near[:, 1]
     d = np.linalg.norm(pts[a] - pts[b], axis=1)
     dn = to_dst[nodes]
     d = np.maximum(d, np.abs(dn[a] - dn[b]))
@@ -163,6 +172,35 @@ def hop_potential(
     h = dijkstra(graph, directed=False, indices=n - 1)
     out = np.full(len(xyz), INF)
     out[nodes] = np.maximum(h - _SLACK, 0.0)
+    return out
+
+
+def _network_potential(
+    costs: HopCosts, *, dst: int, to_dst: np.ndarray | None, from_src: np.ndarray | None,
+    stops: np.ndarray, pairs: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> np.ndarray:
+    """``hop_potential`` over given pairs (sorted by a, then b) with their network distances:
+    both ways but for the hop into ``dst``, which only ends a path. ``to_dst`` / ``from_src``
+    only where they may exceed those distances' differences (over a subnetwork)."""
+    use = stops.copy()
+    use[dst] = True
+    a, b, d = pairs
+    on = np.flatnonzero(use[a] & use[b] & (d <= costs.last_m * (1 + 1e-12)))
+    a, b, d = a.take(on), b.take(on), d.take(on)
+    for far in (to_dst, from_src):
+        if far is not None:
+            with np.errstate(invalid="ignore"):
+                d = np.maximum(d, np.nan_to_num(np.abs(far[a] - far[b]), nan=0.0, posinf=0.0))
+    # Too long a hop weighs infinity: an edge that never relaxes. The tiny offset keeps
+    # zero-cost hops as edges (scipy drops explicit zeros).
+    w = costs.weights(d, (a == dst) | (b == dst)) + 1e-12
+    n = len(use)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(a, minlength=n), out=indptr[1:])
+    graph = csr_matrix((w, b, indptr), shape=(n, n))
+    h = dijkstra(graph, directed=False, indices=dst)
+    out = np.full(n, INF)
+    out[use] = np.maximum(h[use] - _SLACK, 0.0)
     return out
 
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from planners.energy import DroneProfile, charge_time
 from planners.exact_bound import HopCosts, hop_potential, root_floor, via_floor
+from planners.exact_hops import hop_table
 from planners.exact_rules import breakpoints, charge_times, covers, undominated
 from planners.plan import Infeasible, Request
 from planners.search import INF, NetworkIndex
@@ -72,13 +73,20 @@ class LabelSearch:
     """The searches on one network index and profile; keeps the charge curves per pad rate."""
 
     def __init__(self, idx: NetworkIndex, profile: DroneProfile, *, hops: bool = True,
-                 max_pairs: int = 350_000, min_landings: float = 3.0) -> None:
+                 max_pairs: int = 350_000, min_landings: float = 3.0,
+                 network_hops: bool = True) -> None:
         self.idx = idx
         self.profile = profile
         self.hops = hops  # use the reverse search over landings (planners.exact_bound)
+        self.network_hops = network_hops  # ... with network hop lengths (planners.exact_hops)
         self.max_pairs = max_pairs  # ... unless its hop pairs would exceed this
         self.min_landings = min_landings  # ... or the trip needs no more landings than this
         self._curves: dict[float, tuple[list[float], list[float]]] = {}
+
+    def prepare(self) -> None:
+        """Build the hop table the reverse search over landings will use."""
+        if self.hops and self.network_hops:
+            hop_table(self.idx).pairs()
 
     def _left(self, dst: int, distances: Any) -> np.ndarray:
         """Distance left to the destination: over the network (every completion flies at least
@@ -110,11 +118,12 @@ class LabelSearch:
             return None
         costs = HopCosts(self.profile, self.idx.drain(req.payload_kg) / self.profile.speed_mps,
                          max_rate)
-        return self._hops(req, src, dst, bound, self._left(dst, distances), stop_ok, costs)
+        return self._hops(req, src, dst, bound, self._left(dst, distances), stop_ok, costs,
+                          subnetwork=distances != self.idx.distances_from)
 
     def _hops(
         self, req: Request, src: int, dst: int, bound: float, dxyz: np.ndarray,
-        stop_ok: np.ndarray, costs: HopCosts,
+        stop_ok: np.ndarray, costs: HopCosts, *, subnetwork: bool,
     ) -> HopBound | None:
         """H on the rooftops a plan before ``bound`` may land on, and the floor it puts under
         the arrival; only on trips of many landings (there the distance bound is loosest and
@@ -127,8 +136,10 @@ class LabelSearch:
             return None
         near = via_floor(costs, depart=req.depart_s, soc0=req.soc, to_dst=dxyz,
                          from_src=np.linalg.norm(idx.xyz - idx.xyz[src], axis=1))
+        pairs = hop_table(idx).pairs() if self.network_hops else None
         pot = hop_potential(idx.xyz, costs, dst=dst, to_dst=dxyz, from_src=None,
-                            stops=stop_ok & (near < bound), max_pairs=self.max_pairs)
+                            stops=stop_ok & (near < bound), max_pairs=self.max_pairs,
+                            pairs=pairs, subnetwork=subnetwork)
         if pot is None:
             return None
         floor = root_floor(idx.xyz, costs, pot, src=src, dst=dst, to_dst=dxyz, soc0=req.soc,
@@ -158,7 +169,8 @@ class LabelSearch:
         costs = HopCosts(p, per_m, max_rate) if max_rate > 0 else None
         pot: np.ndarray | None = None
         if (hops is None or hops.bound < bound) and costs is not None:
-            hops = self._hops(req, src, dst, bound, dxyz, stop_ok, costs)
+            hops = self._hops(req, src, dst, bound, dxyz, stop_ok, costs,
+                              subnetwork=distances != idx.distances_from)
         if hops is not None and hops.bound >= bound and hops.costs.rate >= max_rate:
             pot, costs = hops.pot, hops.costs
             stop_ok &= np.isfinite(pot)

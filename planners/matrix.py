@@ -21,7 +21,7 @@ import statistics
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import networkx as nx
 
@@ -85,6 +85,7 @@ class CellStats:
     mean_gap: float | None
     max_gap: float | None
     fallbacks: int = 0
+    setup_ms: float = 0.0  # the back-end's one-off set-up on this network (``Prepares``)
 
     def to_json(self) -> dict[str, Any]:
         """The figures as a JSON object."""
@@ -108,6 +109,14 @@ def pct(xs: Sequence[float], q: float) -> float:
     return s[min(len(s) - 1, round(q * (len(s) - 1)))]
 
 
+@runtime_checkable
+class Prepares(Protocol):
+    """A back-end with work of its own to do once per network before its first plan."""
+
+    def prepare(self) -> None:
+        """Do it now (a plan would do it on first need)."""
+
+
 def run_cell(cell: Cell, planners: Sequence[str], *, tick: Tick | None = None) -> list[CellStats]:
     """Every back-end of ``planners`` on every request of ``cell``; ``exact`` is the reference
     for gaps and misses when it is among them. ``tick`` is called once per planned request.
@@ -119,8 +128,13 @@ def run_cell(cell: Cell, planners: Sequence[str], *, tick: Tick | None = None) -
     times: dict[str, list[float]] = {}
     bad: dict[str, int] = {}
     fell: dict[str, int] = {}
+    setup: dict[str, float] = {}
     for name in planners:
         planner = make_planner(name, g, cell.profile)
+        t0 = time.perf_counter()
+        if isinstance(planner, Prepares):
+            planner.prepare()  # timed apart: a ground station does it when it loads the map
+        setup[name] = (time.perf_counter() - t0) * 1e3
         ms: list[float] = []
         out: list[float | None] = []
         violations = fallbacks = 0
@@ -161,12 +175,13 @@ def run_cell(cell: Cell, planners: Sequence[str], *, tick: Tick | None = None) -
             p95_ms=pct(ms, 0.95), max_ms=max(ms),
             solved=sum(t is not None for t in out) / len(out), misses=misses,
             violations=bad[name], mean_gap=statistics.fmean(gaps) if gaps else None,
-            max_gap=max(gaps) if gaps else None, fallbacks=fell[name]))
+            max_gap=max(gaps) if gaps else None, fallbacks=fell[name],
+            setup_ms=setup[name]))
     return rows
 
 
 HEADER = ("city", "drone", "busy", "SoC", "back-end", "median ms", "p95 ms", "max ms", "solved",
-          "missed", "bad", "mean gap", "max gap")
+          "missed", "bad", "mean gap", "max gap", "set-up ms")
 
 
 def row_cells(s: CellStats) -> tuple[str, ...]:
@@ -177,7 +192,8 @@ def row_cells(s: CellStats) -> tuple[str, ...]:
 
     return (s.city, s.drone, f"{100 * s.busy_fraction:.0f}%", f"{s.soc_low:g}-1", s.planner,
             f"{s.median_ms:.1f}", f"{s.p95_ms:.1f}", f"{s.max_ms:.1f}", f"{100 * s.solved:.1f}%",
-            str(s.misses), str(s.violations), gap(s.mean_gap), gap(s.max_gap))
+            str(s.misses), str(s.violations), gap(s.mean_gap), gap(s.max_gap),
+            f"{s.setup_ms:.0f}")
 
 
 def markdown(rows: Sequence[CellStats]) -> str:
@@ -187,5 +203,5 @@ def markdown(rows: Sequence[CellStats]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["DRONES", "HEADER", "Cell", "CellStats", "cell_requests", "markdown", "pct", "row_cells",
-           "run_cell"]
+__all__ = ["DRONES", "HEADER", "Cell", "CellStats", "Prepares", "cell_requests", "markdown", "pct",
+           "row_cells", "run_cell"]

@@ -17,6 +17,7 @@ from maps.synth import synth_city
 from planners.energy import charge_time
 from planners.exact import ExactPlanner
 from planners.exact_bound import HopCosts, hop_potential, root_floor, via_floor
+from planners.exact_hops import HopTable, hop_table
 from planners.exact_rules import trip_floor
 from planners.matrix import DRONES, Cell, cell_requests
 from planners.plan import Plan, Request
@@ -24,9 +25,11 @@ from planners.search import network_index
 from tests.helpers_graphs import PROFILE, Node, network, random_network
 
 
-def potential(g: nx.Graph, req: Request) -> tuple[np.ndarray, HopCosts, np.ndarray]:
+def potential(g: nx.Graph, req: Request, *, hops_over_network: bool = False,
+              ) -> tuple[np.ndarray, HopCosts, np.ndarray]:
     """H over every rooftop (no bound: every node may be a landing), its costs and the
-    network distances to the destination."""
+    network distances to the destination; hop lengths in straight lines or over the network
+    (planners.exact_hops)."""
     idx = network_index(g, PROFILE)
     dst = idx.index[req.destination]
     per_m = idx.drain(req.payload_kg) / PROFILE.speed_mps
@@ -34,8 +37,9 @@ def potential(g: nx.Graph, req: Request) -> tuple[np.ndarray, HopCosts, np.ndarr
     to_dst = idx.distances_from(dst)
     stops = np.ones(len(idx.ids), dtype=bool)
     stops[dst] = False
+    pairs = hop_table(idx).pairs() if hops_over_network else None
     pot = hop_potential(idx.xyz, costs, dst=dst, to_dst=to_dst, from_src=None, stops=stops,
-                        max_pairs=10**7)
+                        max_pairs=10**7, pairs=pairs)
     assert pot is not None
     return pot, costs, to_dst
 
@@ -55,14 +59,16 @@ def true_left(g: nx.Graph, node: str, dst: str, soc: float, payload: float) -> f
     return best
 
 
-def test_hop_bound_never_exceeds_the_true_time_left() -> None:
+@pytest.mark.parametrize("over_network", [False, True])
+def test_hop_bound_never_exceeds_the_true_time_left(over_network: bool) -> None:
     checked = 0
     for seed in range(4):
         g = random_network(seed, 6, side_m=2000.0, busy_p=0.0)
         ids = list(g.nodes)
         dst = ids[-1]
         payload = [0.0, 0.3][seed % 2]
-        pot, costs, _ = potential(g, Request(ids[0], dst, payload_kg=payload))
+        pot, costs, _ = potential(g, Request(ids[0], dst, payload_kg=payload),
+                                  hops_over_network=over_network)
         idx = network_index(g, PROFILE)
         for node in ids[:-1]:
             for soc in (0.15, 0.6):
@@ -170,3 +176,58 @@ def test_searches_with_the_hop_bound_on_every_trip_keep_the_optimum(chunk: int) 
                 assert a.arrive_s == pytest.approx(b.arrive_s, abs=1e-6), (seed, req)
                 same += len(a.stops) > 0
     assert same >= 8
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_hop_table_holds_every_pair_within_range_at_its_network_distance(seed: int) -> None:
+    g = random_network(300 + seed, 14, side_m=2500.0, edge_p=0.5)
+    idx = network_index(g, PROFILE)
+    got = HopTable(idx, idx.range_m).pairs()
+    assert got is not None
+    a, b, d = got
+    assert np.all(a < b)  # each pair once
+    assert np.all(np.diff(a) >= 0) and np.all(np.diff(b)[np.diff(a) == 0] > 0)  # row-major
+    truth = dict(nx.all_pairs_dijkstra_path_length(g, weight="length"))
+    want = {(i, j): truth[u][v] for i, u in enumerate(idx.ids) for j, v in enumerate(idx.ids)
+            if i < j and v in truth[u] and truth[u][v] <= idx.range_m}
+    held = {(int(i), int(j)): float(x) for i, j, x in zip(a, b, d, strict=True)}
+    assert held.keys() == want.keys()
+    assert all(held[k] == pytest.approx(want[k], abs=1e-9) for k in want)
+
+
+def test_network_hops_tighten_the_bound_where_lines_of_sight_are_missing() -> None:
+    # Half the pairs within reach have no edge: their hops zig-zag over other roofs, and H
+    # with network lengths is at least H with straight lines everywhere, and above it somewhere.
+    tighter = 0
+    for seed in range(4):
+        g = random_network(400 + seed, 16, side_m=2500.0, busy_p=0.0, edge_p=0.4)
+        ids = list(g.nodes)
+        req = Request(ids[0], ids[-1])
+        line, _, _ = potential(g, req)
+        net, _, _ = potential(g, req, hops_over_network=True)
+        finite = np.isfinite(line)
+        assert np.all(np.isinf(line) <= np.isinf(net))  # where no line path exists, no path
+        assert np.all(net[finite] >= line[finite] - 1e-6)
+        tighter += int(np.sum(net[finite] > line[finite] + 1.0))
+    assert tighter >= 6
+
+
+def test_a_table_too_big_to_keep_leaves_the_straight_lines() -> None:
+    g = random_network(7, 10, side_m=1500.0)
+    idx = network_index(g, PROFILE)
+    assert HopTable(idx, idx.range_m, max_pairs=3).pairs() is None
+
+
+def test_prepare_builds_the_hop_table_once_for_every_later_plan(city: nx.Graph) -> None:
+    profile, payload = DRONES["slow-charge"]
+    g, reqs = cell_requests(Cell(city="synth-250", graph=city, profile=profile, busy_fraction=0.0,
+                                 max_payload_kg=payload, requests=20, seed=2))
+    planner = ExactPlanner(g, profile)
+    table = hop_table(planner.idx)
+    planner.prepare()
+    first = table.pairs()
+    assert first is not None and len(first[0]) > 0
+    for r in reqs:
+        planner.plan(r)
+    again = table.pairs()
+    assert again is not None and again[0] is first[0]  # the same arrays: never built again
