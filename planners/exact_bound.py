@@ -45,6 +45,7 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from planners.energy import DroneProfile, time_from_empty
+from planners.exact_hops import HopTable
 
 INF = math.inf
 _SLACK = 1e-7  # seconds taken off H: float sums over many hops never exceed it
@@ -91,6 +92,21 @@ class HopCosts:
         out: np.ndarray = self.curve(soc) - time_from_empty(self.profile, res, self.rate)
         return out
 
+    def hop_weights(self, d: np.ndarray, *, last: bool) -> np.ndarray:
+        """``weights`` of hops all into a landing (or all into the destination): w is
+        piecewise linear in d (c changes slope at the knee), so one interpolation between its
+        breakpoints, evaluated by ``weights``, gives it; infinity beyond the longest hop."""
+        p = self.profile
+        e0 = 0.0 if last else p.stop_soc
+        top = (1.0 + 1e-12 - p.reserve - e0) / self.per_m  # ``weights``' own feasibility test
+        if not top >= 0:
+            return np.full(len(d), INF)
+        knee = (p.cv_knee - p.reserve - e0) / self.per_m
+        xs = np.array([0.0, knee, top] if 0.0 < knee < top else [0.0, top])
+        ws = self.weights(xs, np.full(len(xs), last))
+        out: np.ndarray = np.interp(d, xs, ws, right=INF)
+        return out
+
     def weights(self, d: np.ndarray, last: np.ndarray) -> np.ndarray:
         """w of hops of length ``d`` (into the destination where ``last``); inf: too long."""
         p = self.profile
@@ -122,23 +138,25 @@ class HopCosts:
 def hop_potential(
     xyz: np.ndarray, costs: HopCosts, *, dst: int, to_dst: np.ndarray,
     from_src: np.ndarray | None, stops: np.ndarray, max_pairs: int,
-    pairs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, subnetwork: bool = True,
+    table: HopTable | None = None, subnetwork: bool = True,
 ) -> np.ndarray | None:
     """H per node (module docstring): least sum of hop costs to ``dst`` landing only on
     ``stops`` (a bool mask), infinity elsewhere and where no hop path exists.
 
     ``to_dst`` / ``from_src``: lower bounds on each node's network distance to the destination
-    and from the source (``from_src`` may be None). ``pairs``: every pair of rooftops a hop
+    and from the source (``from_src`` may be None). ``table``: every pair of rooftops a hop
     may join with its network distance (planners.exact_hops), the hop lengths, with
     ``to_dst`` and ``from_src`` used only when ``subnetwork`` says they are a subnetwork's
     (the network's own are no tighter than those distances); without it, the pairs within a
     hop's reach in a straight line, and None when they would exceed ``max_pairs`` (too costly
     to be worth it): the caller keeps its other bound.
     """
-    if pairs is not None:
-        return _network_potential(costs, dst=dst, to_dst=to_dst if subnetwork else None,
-                                  from_src=from_src if subnetwork else None, stops=stops,
-                                  pairs=pairs)
+    if table is not None:
+        got = _network_potential(costs, dst=dst, to_dst=to_dst if subnetwork else None,
+                                 from_src=from_src if subnetwork else None, stops=stops,
+                                 table=table)
+        if got is not None:
+            return got
     nodes = np.flatnonzero(stops)
     nodes = np.concatenate([nodes[nodes != dst], [dst]])
     n = len(nodes)
@@ -177,23 +195,27 @@ def hop_potential(
 
 def _network_potential(
     costs: HopCosts, *, dst: int, to_dst: np.ndarray | None, from_src: np.ndarray | None,
-    stops: np.ndarray, pairs: tuple[np.ndarray, np.ndarray, np.ndarray],
-) -> np.ndarray:
-    """``hop_potential`` over given pairs (sorted by a, then b) with their network distances:
-    both ways but for the hop into ``dst``, which only ends a path. ``to_dst`` / ``from_src``
-    only where they may exceed those distances' differences (over a subnetwork)."""
+    stops: np.ndarray, table: HopTable,
+) -> np.ndarray | None:
+    """``hop_potential`` over the hop table's pairs (sorted by a, then b) with their network
+    distances: both ways but for the hop into ``dst``, which only ends a path. ``to_dst`` /
+    ``from_src`` only where they may exceed those distances' differences (a subnetwork's)."""
     use = stops.copy()
     use[dst] = True
-    a, b, d = pairs
-    on = np.flatnonzero(use[a] & use[b] & (d <= costs.last_m * (1 + 1e-12)))
-    a, b, d = a.take(on), b.take(on), d.take(on)
+    got = table.among(use, costs.last_m)
+    if got is None:
+        return None
+    a, b, d = got
     for far in (to_dst, from_src):
         if far is not None:
             with np.errstate(invalid="ignore"):
                 d = np.maximum(d, np.nan_to_num(np.abs(far[a] - far[b]), nan=0.0, posinf=0.0))
     # Too long a hop weighs infinity: an edge that never relaxes. The tiny offset keeps
     # zero-cost hops as edges (scipy drops explicit zeros).
-    w = costs.weights(d, (a == dst) | (b == dst)) + 1e-12
+    w = costs.hop_weights(d, last=False)
+    into = np.flatnonzero((a == dst) | (b == dst))
+    w[into] = costs.hop_weights(d[into], last=True)
+    w += 1e-12
     n = len(use)
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(a, minlength=n), out=indptr[1:])

@@ -39,6 +39,7 @@ class HopTable:
         self._b: np.ndarray | None = None
         self._d: np.ndarray | None = None
         self._too_big = False
+        self._ptr = np.zeros(1, dtype=np.intp)
         self.built_s = 0.0
 
     def _build(self) -> None:
@@ -68,8 +69,11 @@ class HopTable:
         a = np.concatenate(parts_a) if parts_a else np.zeros(0, dtype=np.intp)
         b = np.concatenate(parts_b) if parts_b else np.zeros(0, dtype=np.intp)
         d = np.concatenate(parts_d) if parts_d else np.zeros(0)
-        # Row-major (a, then b): the pairs kept of a request are then a CSR matrix as they are.
+        # Row-major (a, then b): a request's pairs are then a CSR matrix as they are, and the
+        # rows of the rooftops it may land on are slices (``_ptr``).
         self._a, self._b, self._d = a, b, d
+        self._ptr = np.zeros(n + 1, dtype=np.intp)
+        np.cumsum(np.bincount(a, minlength=n), out=self._ptr[1:])
         self.built_s = time.perf_counter() - t0
 
     def pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -80,6 +84,21 @@ class HopTable:
         if self._too_big or self._a is None or self._b is None or self._d is None:
             return None
         return self._a, self._b, self._d
+
+    def among(self, use: np.ndarray, max_m: float,
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``pairs`` with both rooftops in the bool mask ``use`` and no farther than ``max_m``,
+        in the same order; None as ``pairs``. Reads only the rows of ``use``."""
+        if self.pairs() is None or self._b is None or self._d is None:
+            return None
+        rows = np.flatnonzero(use)
+        starts = self._ptr[rows]
+        lens = self._ptr[rows + 1] - starts
+        # The concatenated ranges starts[i] .. starts[i] + lens[i].
+        at = np.repeat(starts - (np.cumsum(lens) - lens), lens) + np.arange(int(lens.sum()))
+        b, d = self._b.take(at), self._d.take(at)
+        ok = np.flatnonzero(use.take(b) & (d <= max_m * (1 + 1e-12)))
+        return np.repeat(rows, lens).take(ok), b.take(ok), d.take(ok)
 
 
 _TABLES: weakref.WeakKeyDictionary[NetworkIndex, HopTable] = weakref.WeakKeyDictionary()

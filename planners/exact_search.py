@@ -136,10 +136,10 @@ class LabelSearch:
             return None
         near = via_floor(costs, depart=req.depart_s, soc0=req.soc, to_dst=dxyz,
                          from_src=np.linalg.norm(idx.xyz - idx.xyz[src], axis=1))
-        pairs = hop_table(idx).pairs() if self.network_hops else None
         pot = hop_potential(idx.xyz, costs, dst=dst, to_dst=dxyz, from_src=None,
                             stops=stop_ok & (near < bound), max_pairs=self.max_pairs,
-                            pairs=pairs, subnetwork=subnetwork)
+                            table=hop_table(idx) if self.network_hops else None,
+                            subnetwork=subnetwork)
         if pot is None:
             return None
         floor = root_floor(idx.xyz, costs, pot, src=src, dst=dst, to_dst=dxyz, soc0=req.soc,

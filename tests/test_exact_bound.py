@@ -37,9 +37,8 @@ def potential(g: nx.Graph, req: Request, *, hops_over_network: bool = False,
     to_dst = idx.distances_from(dst)
     stops = np.ones(len(idx.ids), dtype=bool)
     stops[dst] = False
-    pairs = hop_table(idx).pairs() if hops_over_network else None
     pot = hop_potential(idx.xyz, costs, dst=dst, to_dst=to_dst, from_src=None, stops=stops,
-                        max_pairs=10**7, pairs=pairs)
+                        max_pairs=10**7, table=hop_table(idx) if hops_over_network else None)
     assert pot is not None
     return pot, costs, to_dst
 
@@ -182,7 +181,8 @@ def test_searches_with_the_hop_bound_on_every_trip_keep_the_optimum(chunk: int) 
 def test_the_hop_table_holds_every_pair_within_range_at_its_network_distance(seed: int) -> None:
     g = random_network(300 + seed, 14, side_m=2500.0, edge_p=0.5)
     idx = network_index(g, PROFILE)
-    got = HopTable(idx, idx.range_m).pairs()
+    table = HopTable(idx, idx.range_m)
+    got = table.pairs()
     assert got is not None
     a, b, d = got
     assert np.all(a < b)  # each pair once
@@ -193,6 +193,12 @@ def test_the_hop_table_holds_every_pair_within_range_at_its_network_distance(see
     held = {(int(i), int(j)): float(x) for i, j, x in zip(a, b, d, strict=True)}
     assert held.keys() == want.keys()
     assert all(held[k] == pytest.approx(want[k], abs=1e-9) for k in want)
+    # A request's pairs: both rooftops among those it may land on, no longer than its hop.
+    use = np.random.default_rng(seed).random(len(idx.ids)) < 0.6
+    some = table.among(use, idx.range_m / 2)
+    assert some is not None
+    assert {(int(i), int(j)) for i, j in zip(some[0], some[1], strict=True)} == {
+        (i, j) for (i, j), x in want.items() if use[i] and use[j] and x <= idx.range_m / 2}
 
 
 def test_network_hops_tighten_the_bound_where_lines_of_sight_are_missing() -> None:
@@ -231,3 +237,18 @@ def test_prepare_builds_the_hop_table_once_for_every_later_plan(city: nx.Graph) 
         planner.plan(r)
     again = table.pairs()
     assert again is not None and again[0] is first[0]  # the same arrays: never built again
+
+
+@pytest.mark.parametrize("payload", [0.0, 0.4, 1.5])
+def test_hop_weights_by_interpolation_are_the_weights(payload: float) -> None:
+    profile, _ = DRONES["slow-charge"]
+    per_m = (profile.drain_per_s + 0.002 * payload) / profile.speed_mps
+    costs = HopCosts(profile, per_m, profile.charge_per_s)
+    d = np.concatenate([np.linspace(0.0, 1.2 * costs.last_m, 2001), [costs.hop_m, costs.last_m]])
+    for last in (False, True):
+        want = costs.weights(d, np.full(len(d), last))
+        got = costs.hop_weights(d, last=last)
+        assert np.array_equal(np.isinf(got), np.isinf(want))
+        fin = np.isfinite(want)
+        assert fin.sum() > 1000
+        assert np.allclose(got[fin], want[fin], rtol=0, atol=1e-9)
