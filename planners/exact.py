@@ -162,6 +162,7 @@ class ExactPlanner:
         self._ranged = RangeReach(self.idx)
         self._labels = LabelSearch(self.idx, profile, hops=hops, min_landings=hop_landings,
                                    network_hops=network_hops)
+        self.last_labels = 0  # labels the last ``plan`` expanded, over all its searches
 
     def plan(self, request: Request) -> PlanResult:
         """The earliest-arrival plan for ``request``, or why there is none."""
@@ -176,6 +177,7 @@ class ExactPlanner:
 
     def _plan(self, req: Request) -> Plan | Infeasible:
         idx = self.idx
+        self.last_labels = 0
         bad = check_request(idx, req, self.name)
         if bad is not None:
             return bad
@@ -294,8 +296,11 @@ class ExactPlanner:
         tables: tuple[Any, Any] | None = None, hops: HopBound | None = None,
     ) -> tuple[float, tuple[int, float, float] | None, list[Label]] | Infeasible:
         """One label search (planners.exact_search) with this planner's label cap."""
-        return self._labels.run(req, src, dst, weight=weight, bound=bound, tables=tables,
-                                max_labels=self.max_labels, name=self.name, hops=hops)
+        got = self._labels.run(req, src, dst, weight=weight, bound=bound, tables=tables,
+                               max_labels=self.max_labels, name=self.name, hops=hops)
+        if not isinstance(got, Infeasible):
+            self.last_labels += len(got[2])
+        return got
 
     # -- the answer ---------------------------------------------------------------------------
 
