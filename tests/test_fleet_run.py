@@ -252,15 +252,18 @@ def test_a_headwind_makes_a_late_and_b_replans(graph: Any, coordinate: bool) -> 
 @pytest.mark.parametrize("second", ["mavlink", "sim"])
 def test_loopback_mavlink_simulators_fly_a_fleet(graph: Any, second: str) -> None:
     """Two drones on the loopback MAVLink simulator (real UDP on 127.0.0.1, pymavlink), or
-    one and a ``sim`` drone, in real time at 20x: both orders delivered, no pad conflict as
-    flown."""
+    one and a ``sim`` drone, in real time at 10x: both orders delivered, no pad conflict as
+    flown, each touchdown within 10 s of its plan. Over sockets each reaction of the runner
+    costs its wall-clock lag times the speedup (bench/mavsim_speed.py: 20x is that
+    simulator's limit on an idle machine), so a loaded machine at 20x ran a 9 s leg 11.6 s
+    late; 10x keeps the margin."""
     from gcs.cmd_fly import vehicle_options
 
     try:
         from links.mavsim import MavSim
     except ImportError as exc:  # the simulator is being reworked elsewhere
         pytest.skip(f"links.mavsim unavailable: {exc}")
-    speedup = 20.0
+    speedup = 10.0
     prof = load_profile(DEFAULT_PROFILE)
     x = sorted(graph.nodes)[0]
     y, z = sorted(graph.neighbors(x), key=lambda n: (graph[x][n]["length"], n))[:2]
