@@ -65,11 +65,12 @@ term is at most what any completion spends, so h is admissible. On trips of many
 (where that bound is loosest: every landing there must sit on a rooftop, within a battery of
 the last, and charge above the knee costs more) h is instead the reverse search over landings
 of planners.exact_bound, taken no lower than the flight left: H(v), the least sum over hop
-paths to the destination of flight, landing and the charging c(e) each hop implies, minus the
-charging the touchdown's own SoC stands for (admissible by a telescoping sum over the charge
-curve; its proof is there). It drops the rooftops no plan before the bound can land on, gives
-infinity where no hop path reaches the destination (energy-infeasible labels are never
-pushed), and its value at the source is a floor on the trip. The search stops when the
+paths to the destination (each hop its network length, planners.exact_hops) of flight,
+landing and the charging c(e) each hop implies, minus the charging the touchdown's own SoC
+stands for (admissible by a telescoping sum over the charge curve; its proof is there). It
+drops the rooftops no plan before the bound can land on, gives infinity where no hop path
+reaches the destination (energy-infeasible labels are never pushed), and its value at the
+source is a floor on the trip. The search stops when the
 best arrival found is no later than the smallest a + h left (A* optimality with an admissible
 h; labels are never closed, only dominated).
 
@@ -170,7 +171,7 @@ class ExactPlanner:
 
     def prepare(self) -> None:
         """Build the hop table (planners.exact_hops) now, once per network: a long trip's
-        first plan would build it otherwise. A ground station calls this as it loads a map."""
+        first plan would build it otherwise (seconds on a city of thousands of rooftops)."""
         self._labels.prepare()
 
     # -- the search ---------------------------------------------------------------------------

@@ -18,8 +18,10 @@ add waiting. So H(v), the least sum of w over hop paths v -> destination, gives 
 bound H(v) - (T(s) - T(reserve)); on plans that land at the reserve and charge in CC (the slow
 drones' optimum, typically) it is exact up to the hop lengths.
 
-Hop lengths. A hop's length is bounded below without its own shortest path search: it is at
-least the straight line between the two rooftops and, by the triangle inequality over the
+Hop lengths. A hop flies at least the shortest path between its two rooftops over the
+network: the hop table (planners.exact_hops) holds it for every pair within a battery's reach,
+built once per network. Without the table a hop's length is bounded below without a search:
+at least the straight line between the two rooftops and, by the triangle inequality over the
 network, at least the difference of their network distances to the destination (and to the
 source when given). H is one Dijkstra (scipy) over the rooftops that a plan beating the
 search's bound may land on, from the destination backwards, with these lengths; the landings of

@@ -15,6 +15,7 @@ it is not built and the bound keeps the straight lines (admissible either way).
 
 from __future__ import annotations
 
+import time
 import weakref
 
 import numpy as np
@@ -43,8 +44,6 @@ class HopTable:
         self.built_s = 0.0
 
     def _build(self) -> None:
-        import time
-
         t0 = time.perf_counter()
         idx = self.idx
         n = len(idx.ids)
