@@ -27,7 +27,7 @@ CHUNK = 256  # Dijkstra sources per call (scipy returns a dense row per source)
 
 
 class HopTable:
-    """Pairs (a < b) of rooftops within ``range_m`` over the network, sorted by distance.
+    """Pairs (a < b) of rooftops within ``range_m`` over the network, sorted by a, then b.
 
     Built on first use (``pairs``); ``built_s`` is how long that took.
     """
