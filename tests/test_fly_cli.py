@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -226,28 +227,21 @@ SIM_SCRIPT = textwrap.dedent("""
 """)
 
 
-def _free_udp_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.mark.slow
 def test_simulator_killed_mid_flight(delivery: Any, tmp_path: Path) -> None:
     """kill -9 the MAVLink simulator mid-leg: link loss logged within 3 s, clear exit 4."""
     _graph, _profile, req, _plan = delivery
-    port = _free_udp_port()
+    # The simulator binds a port of its own choosing and names it: a port picked here and
+    # bound seconds later by another process may be taken meanwhile by a parallel test.
     sim = subprocess.Popen(
-        [sys.executable, "-c", SIM_SCRIPT, f"udpout:127.0.0.1:{port}", req.source,
+        [sys.executable, "-c", SIM_SCRIPT, "udpin:127.0.0.1:0", req.source,
          str(req.payload_kg)], env=_env(tmp_path), stdout=subprocess.PIPE, text=True, cwd=ROOT,
     )
     fly: subprocess.Popen[str] | None = None
     try:
         assert sim.stdout is not None
         url = sim.stdout.readline().strip()
-        assert url == f"mavlink:udpin:127.0.0.1:{port}"
+        assert re.fullmatch(r"mavlink:udpout:127\.0\.0\.1:[1-9][0-9]*", url), url
         fly = subprocess.Popen(
             [*SKYWAY, "fly", "--vehicle", url, "--from", req.source, "--to", req.destination,
              "--payload", str(req.payload_kg), "--speedup", "20", "--link-timeout", "3",
@@ -304,9 +298,8 @@ def test_fly_over_mavlink_against_a_skyway_sim_mavlink_process(tmp_path: Path) -
     lon0, lat0 = graph.graph["origin"]
     a = graph.nodes[src]
     lat, lon, _ = LocalFrame(Origin(lat0, lon0, 0.0)).to_geodetic(a["x"], a["y"], 0.0)
-    port = _free_udp_port()
-    sim = subprocess.Popen(
-        [*SKYWAY, "sim", "mavlink", "--listen", f"udpout:127.0.0.1:{port}", "--speedup", "20",
+    sim = subprocess.Popen(  # the simulator binds its own port and names it (as above)
+        [*SKYWAY, "sim", "mavlink", "--listen", "udpin:127.0.0.1:0", "--speedup", "20",
          f"--home={lat:.9f},{lon:.9f}", "--ready-after", "1", "--battery", "resets"],
         env=_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
         cwd=ROOT,
@@ -314,7 +307,7 @@ def test_fly_over_mavlink_against_a_skyway_sim_mavlink_process(tmp_path: Path) -
     try:
         assert sim.stdout is not None
         url = sim.stdout.readline().strip()
-        assert url == f"mavlink:udpin:127.0.0.1:{port}"
+        assert re.fullmatch(r"mavlink:udpout:127\.0\.0\.1:[1-9][0-9]*", url), url
         fly = subprocess.run(
             [*SKYWAY, "fly", "--vehicle", url, "--from", src, "--to", dst, "--speedup", "20",
              "--json"], env=_env(tmp_path), capture_output=True, text=True, cwd=ROOT,
