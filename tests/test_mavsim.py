@@ -7,6 +7,7 @@ import asyncio
 import math
 import os
 import random
+import re
 import shutil
 import socket
 import subprocess
@@ -319,16 +320,17 @@ def test_simulator_survives_fuzz(sim: MavSim, gcs: mavutil.mavfile) -> None:
 
 
 def test_cli_prints_url_first_and_serves() -> None:
-    port = free_port(socket.SOCK_STREAM)
+    # Port 0: the simulator binds a port of its own and its first line must name it (a port
+    # picked here could be taken by a parallel test before the simulator binds it).
     proc = subprocess.Popen(
-        [sys.executable, "-m", "gcs", "sim", "mavlink", "--listen", f"tcpin:127.0.0.1:{port}",
+        [sys.executable, "-m", "gcs", "sim", "mavlink", "--listen", "tcpin:127.0.0.1:0",
          "--speedup", "20", "--map", "testbed", "--ready-after", "0.5"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
         assert proc.stdout is not None
         first = proc.stdout.readline().strip()
-        assert first == f"mavlink:tcp:127.0.0.1:{port}"
+        assert re.fullmatch(r"mavlink:tcp:127\.0\.0\.1:[1-9][0-9]*", first), first
 
         async def go() -> None:
             v = open_vehicle(first, VehicleOptions(profile=PROFILE))
