@@ -182,8 +182,12 @@ def test_fly_on_sim_until_delivered_then_switch_to_mavlink_over_udp(sydney: Any)
             assert len(history) >= 5 and min(history) < history[0] - 0.2
             # charged at a stop: SoC only ever rises on a pad, and the gauge saw it rise
             assert max(h - min(history[: i + 1]) for i, h in enumerate(history)) > 0.02
-            soc_now = app.vehicle_slot.telemetry.soc  # type: ignore[union-attr]
-            assert bar.progress == pytest.approx(soc_now * 100, abs=1.0)
+            # The gauge follows the telemetry (a landed sim charges on): wait for it, bounded.
+            slot = app.vehicle_slot
+            assert slot is not None
+            await until(pilot, lambda: slot.telemetry is not None
+                        and abs(bar.progress - slot.telemetry.soc * 100) <= 1.0, 5,
+                        "the battery bar to show the telemetry's SoC")
             assert any(f"delivered at {dst}" in line for line in app.event_log.lines_text)
             assert app.flight_log is not None and app.flight_log.exists()
             # the source follows the drone: it now stands at the destination
