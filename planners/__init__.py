@@ -11,7 +11,7 @@ from planners.energy import (
     load_profile,
 )
 from planners.plan import Infeasible, Plan, PlanResult, Request, RequestError, Stop
-from planners.registry import Backend, Planner, backends, default_planner, make_planner
+from planners.registry import Backend, Planner, Prepares, backends, default_planner, make_planner
 from planners.verify import Violation, verify
 
 __all__ = [
@@ -23,6 +23,7 @@ __all__ = [
     "Plan",
     "PlanResult",
     "Planner",
+    "Prepares",
     "ProfileError",
     "Request",
     "RequestError",

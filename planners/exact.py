@@ -82,7 +82,12 @@ less the starting SoC at the fastest rate (plus ``stop_s`` when it lands). The r
 when they are few, form a subnetwork whose own shortest paths the search then uses (computed
 per search, much cheaper than the full tables): every plan arriving before B flies only over
 them, so its hops are shortest paths there too, and every distance there is a real path's.
-Pruning by B never removes a label of a plan arriving before B. Hence a search bounded by B
+Pruning by B never removes a label of a plan arriving before B. Once the hop table is built
+(planners.exact_hops) its rows serve as the reach tables instead, with the whole network's
+distances, while h keeps the subnetwork's: a leg shorter than its path in the subnetwork flies
+over a rooftop outside it, so every plan using it arrives after B (h may overrate it: such a
+label is only pruned sooner), and a label it dominates has no completion before B either.
+Hence a search bounded by B
 that finds an arrival below B has found the optimum, and one that finds none has proved that
 no plan beats B.
 
@@ -111,6 +116,7 @@ import math
 from typing import Any
 
 from planners.energy import DroneProfile
+from planners.exact_hops import hop_table
 from planners.exact_reach import RangeReach
 from planners.exact_rules import trip_floor
 from planners.exact_search import HopBound, Label, LabelSearch, lower_bound
@@ -290,7 +296,12 @@ class ExactPlanner:
         keep[src] = keep[dst] = True
         if keep.sum() > self.subnetwork * len(keep):
             return self._ranged.tables(legs), idx.distances_from
-        return idx.reach_within(keep, legs)
+        reach, distances = idx.reach_within(keep, legs)
+        if hop_table(idx).ready:
+            # The hop table's rows cost no search; their legs may leave the subnetwork, which
+            # only plans that cannot beat the bound do (module docstring, "Bounds").
+            return self._ranged.tables(legs), distances
+        return reach, distances
 
     def _search(
         self, req: Request, src: int, dst: int, *, weight: float, bound: float,

@@ -95,9 +95,11 @@ class HopCosts:
         return out
 
     def hop_weights(self, d: np.ndarray, *, last: bool) -> np.ndarray:
-        """``weights`` of hops all into a landing (or all into the destination): w is
-        piecewise linear in d (c changes slope at the knee), so one interpolation between its
-        breakpoints, evaluated by ``weights``, gives it; infinity beyond the longest hop."""
+        """``weights`` of hops all into a landing (or all into the destination), infinity beyond
+        the longest hop. w is piecewise linear in d and convex (c is: charging above the knee
+        is never faster, ``cv_slow`` <= 1), so it is the larger of its two pieces' lines,
+        through breakpoints evaluated by ``weights``, taken 1e-11 lower (relative) so that the
+        lines' rounding never puts a hop above ``weights``."""
         p = self.profile
         e0 = 0.0 if last else p.stop_soc
         top = (1.0 + 1e-12 - p.reserve - e0) / self.per_m  # ``weights``' own feasibility test
@@ -106,7 +108,12 @@ class HopCosts:
         knee = (p.cv_knee - p.reserve - e0) / self.per_m
         xs = np.array([0.0, knee, top] if 0.0 < knee < top else [0.0, top])
         ws = self.weights(xs, np.full(len(xs), last))
-        out: np.ndarray = np.interp(d, xs, ws, right=INF)
+        out: np.ndarray = ws[0] + (ws[1] - ws[0]) / xs[1] * d if xs[1] > 0 \
+            else np.full(len(d), float(ws[0]))
+        if len(xs) == 3:
+            np.maximum(out, ws[1] + (ws[2] - ws[1]) / (xs[2] - xs[1]) * (d - xs[1]), out=out)
+        out *= 1.0 - 1e-11
+        out[d > top] = INF
         return out
 
     def weights(self, d: np.ndarray, last: np.ndarray) -> np.ndarray:

@@ -11,14 +11,23 @@ limited to that range, run once per network and drone and shared by every reques
 
 Its size grows with the rooftops times the rooftops within reach of each; past ``max_pairs``
 it is not built and the bound keeps the straight lines (admissible either way).
+
+Once built, a rooftop's row is also its reach table (``HopTable.reach``): the rooftops within
+a leg's range and their network distances, with no Dijkstra per touchdown; a path is walked
+back over the network's edges only for the legs of the plan returned.
 """
 
 from __future__ import annotations
 
+import hashlib
+import math
+import threading
 import time
 import weakref
+from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from planners.search import NetworkIndex
@@ -26,14 +35,58 @@ from planners.search import NetworkIndex
 CHUNK = 256  # Dijkstra sources per call (scipy returns a dense row per source)
 
 
+@dataclass(frozen=True, slots=True)
+class TableReach:
+    """A hop table row as a reach table (planners.search.Reach's face): the rooftops within
+    a leg's range of ``origin`` (sorted, the origin left out) and their network distances."""
+
+    origin: int
+    nodes: np.ndarray
+    dist: np.ndarray
+    csr: csr_matrix  # the network's edges, to walk a path back
+
+    def distance_to(self, j: int) -> float:
+        """Network metres to node ``j``, or infinity when out of range."""
+        k = int(np.searchsorted(self.nodes, j))
+        if k < len(self.nodes) and self.nodes[k] == j:
+            return float(self.dist[k])
+        return math.inf
+
+    def path_to(self, j: int) -> list[int]:
+        """Node indices of a shortest path origin -> ``j`` (``j`` must be in range).
+
+        Walked back from ``j``: each step takes the neighbour u minimising the distance to u
+        plus the edge u -> here, which is a shortest path's predecessor; every rooftop on a
+        shortest path to ``j`` is in range, so all those distances are in the row."""
+        g = self.csr
+        out = [j]
+        while out[-1] != self.origin:
+            cur = out[-1]
+            lo, hi = g.indptr[cur], g.indptr[cur + 1]
+            nb = g.indices[lo:hi]
+            k = np.minimum(np.searchsorted(self.nodes, nb), len(self.nodes) - 1)
+            dn = np.where(self.nodes[k] == nb, self.dist[k], math.inf)
+            dn[nb == self.origin] = 0.0
+            best = int(np.argmin(dn + g.data[lo:hi]))
+            if not math.isfinite(dn[best]) or len(out) > len(self.nodes):
+                msg = f"node {j} is not in range of node {self.origin}"
+                raise ValueError(msg)
+            out.append(int(nb[best]))
+        out.reverse()
+        return out
+
+
 class HopTable:
     """Pairs (a < b) of rooftops within ``range_m`` over the network, sorted by a, then b.
 
-    Built on first use (``pairs``); ``built_s`` is how long that took.
+    Built on first use (``pairs``), once even when several threads ask; ``built_s`` is how
+    long that took.
     """
 
     def __init__(self, idx: NetworkIndex, range_m: float, *, max_pairs: int = 6_000_000) -> None:
-        self.idx = idx
+        # Only the edges, not the index: the table may outlive it (``hop_table`` shares it
+        # between indexes of one geometry) and must not keep it alive.
+        self.csr = idx.csr
         self.range_m = range_m
         self.max_pairs = max_pairs
         self._a: np.ndarray | None = None
@@ -41,12 +94,15 @@ class HopTable:
         self._d: np.ndarray | None = None
         self._too_big = False
         self._ptr = np.zeros(1, dtype=np.intp)
+        self._cnt = np.zeros(0, dtype=np.intp)  # pairs per row
+        self._low = np.zeros(0, dtype=np.intp)  # the pairs sorted by b (then a)
+        self._lptr = np.zeros(1, dtype=np.intp)
+        self._lock = threading.Lock()
         self.built_s = 0.0
 
     def _build(self) -> None:
         t0 = time.perf_counter()
-        idx = self.idx
-        n = len(idx.ids)
+        n = self.csr.shape[0]
         limit = self.range_m * (1 + 1e-12)
         parts_a: list[np.ndarray] = []
         parts_b: list[np.ndarray] = []
@@ -54,7 +110,7 @@ class HopTable:
         total = 0
         for start in range(0, n, CHUNK):
             rows = np.arange(start, min(start + CHUNK, n))
-            dist = dijkstra(idx.csr, directed=True, indices=rows, limit=limit)
+            dist = dijkstra(self.csr, directed=True, indices=rows, limit=limit)
             r, c = np.nonzero(np.isfinite(dist))
             upper = c > rows[r]  # each pair once; distances are symmetric
             r, c = r[upper], c[upper]
@@ -68,47 +124,92 @@ class HopTable:
         a = np.concatenate(parts_a) if parts_a else np.zeros(0, dtype=np.intp)
         b = np.concatenate(parts_b) if parts_b else np.zeros(0, dtype=np.intp)
         d = np.concatenate(parts_d) if parts_d else np.zeros(0)
-        # Row-major (a, then b): a request's pairs are then a CSR matrix as they are, and the
-        # rows of the rooftops it may land on are slices (``_ptr``).
-        self._a, self._b, self._d = a, b, d
+        # Row-major (a, then b): a request's pairs are then a CSR matrix as they are. A
+        # rooftop's pairs are its row (``_ptr``: b > it) and its column (``_low``, by b: a < it).
         self._ptr = np.zeros(n + 1, dtype=np.intp)
-        np.cumsum(np.bincount(a, minlength=n), out=self._ptr[1:])
+        self._cnt = np.bincount(a, minlength=n)
+        np.cumsum(self._cnt, out=self._ptr[1:])
+        self._low = np.argsort(b, kind="stable").astype(np.intp)
+        self._lptr = np.zeros(n + 1, dtype=np.intp)
+        np.cumsum(np.bincount(b, minlength=n), out=self._lptr[1:])
+        self._a, self._b = a, b
+        self._d = d  # last: ``pairs`` reads the table as built once this is set
         self.built_s = time.perf_counter() - t0
 
     def pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """(a, b, metres) of every pair within ``range_m`` over the network, sorted by a then
         b, or None when the table is too big to keep (see ``max_pairs``)."""
         if self._d is None and not self._too_big:
-            self._build()
+            with self._lock:
+                if self._d is None and not self._too_big:
+                    self._build()
         if self._too_big or self._a is None or self._b is None or self._d is None:
             return None
         return self._a, self._b, self._d
 
+    @property
+    def ready(self) -> bool:
+        """Whether the table is built (``pairs`` then costs nothing)."""
+        return self._d is not None
+
+    def reach(self, i: int, limit: float) -> TableReach:
+        """Rooftop ``i``'s row as a reach table, to rooftops at most ``limit`` metres away."""
+        if self.pairs() is None or self._a is None or self._b is None or self._d is None:
+            msg = "the hop table was too big to build"
+            raise ValueError(msg)
+        col = self._low[self._lptr[i]:self._lptr[i + 1]]
+        row = slice(self._ptr[i], self._ptr[i + 1])
+        nodes = np.concatenate([self._a.take(col), self._b[row]])
+        dist = np.concatenate([self._d.take(col), self._d[row]])
+        if limit < self.range_m:
+            ok = dist <= limit
+            nodes, dist = nodes[ok], dist[ok]
+        return TableReach(origin=i, nodes=nodes, dist=dist, csr=self.csr)
+
     def among(self, use: np.ndarray, max_m: float,
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """``pairs`` with both rooftops in the bool mask ``use`` and no farther than ``max_m``,
-        in the same order; None as ``pairs``. Reads only the rows of ``use``."""
-        if self.pairs() is None or self._b is None or self._d is None:
+        in the same order; None as ``pairs``."""
+        if self.pairs() is None or self._a is None or self._b is None or self._d is None:
             return None
-        rows = np.flatnonzero(use)
-        starts = self._ptr[rows]
-        lens = self._ptr[rows + 1] - starts
-        # The concatenated ranges starts[i] .. starts[i] + lens[i].
-        at = np.repeat(starts - (np.cumsum(lens) - lens), lens) + np.arange(int(lens.sum()))
-        b, d = self._b.take(at), self._d.take(at)
-        ok = np.flatnonzero(use.take(b) & (d <= max_m * (1 + 1e-12)))
-        return np.repeat(rows, lens).take(ok), b.take(ok), d.take(ok)
+        # One pass of cheap masks over every pair beats gathering the rows of ``use`` (a
+        # request may land on a third of the city, and index arithmetic costs more per pair).
+        keep = np.repeat(use, self._cnt)
+        keep &= use.take(self._b)
+        keep &= self._d <= max_m * (1 + 1e-12)
+        ok = np.flatnonzero(keep)
+        return self._a.take(ok), self._b.take(ok), self._d.take(ok)
 
 
 _TABLES: weakref.WeakKeyDictionary[NetworkIndex, HopTable] = weakref.WeakKeyDictionary()
+# By geometry: a copy of a network with other pads (a busy window, a charger fewer: every
+# replan and reservation makes one) or another drone's index on it has the same edges, and
+# a table of a longer range serves a shorter one. Alive while an index uses it.
+_SHARED: weakref.WeakValueDictionary[bytes, HopTable] = weakref.WeakValueDictionary()
+_LOCK = threading.Lock()
+
+
+def _geometry(idx: NetworkIndex) -> bytes:
+    """A digest of the network's rooftops (in index order) and edge lengths."""
+    h = hashlib.blake2b(digest_size=20)
+    h.update("\0".join(idx.ids).encode())
+    for part in (idx.csr.indptr, idx.csr.indices, idx.csr.data):
+        h.update(np.ascontiguousarray(part).tobytes())
+    return h.digest()
 
 
 def hop_table(idx: NetworkIndex) -> HopTable:
-    """The one ``HopTable`` of ``idx`` (its empty drone's range), shared by its planners."""
-    got = _TABLES.get(idx)
-    if got is None:
-        got = _TABLES[idx] = HopTable(idx, idx.range_m)
-    return got
+    """The ``HopTable`` of ``idx`` (at least its empty drone's range): one per geometry,
+    shared by every planner and index on it."""
+    with _LOCK:
+        got = _TABLES.get(idx)
+        if got is None:
+            key = _geometry(idx)
+            got = _SHARED.get(key)
+            if got is None or got.range_m < idx.range_m:
+                got = _SHARED[key] = HopTable(idx, idx.range_m)
+            _TABLES[idx] = got
+        return got
 
 
-__all__ = ["HopTable", "hop_table"]
+__all__ = ["HopTable", "TableReach", "hop_table"]

@@ -5,7 +5,8 @@ a search with a payload flies no leg longer than its own, shorter range (1 - res
 per metre, so every rooftop farther than that from a node is no hop of it. The Dijkstra that
 builds a table costs about what the rooftops within its limit do, and the search's work per
 touchdown what its table holds, so a payload's tables are built with that limit, rounded up to
-a step of ``STEP`` (ranges a little apart share them), and cached per step.
+a step of ``STEP`` (ranges a little apart share them), and cached per step. Once the hop
+table (planners.exact_hops) is built, its rows are the tables, cut to the range exactly.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
+from planners.exact_hops import TableReach, hop_table
 from planners.search import NetworkIndex, Reach
 
 STEP = 1.25  # ranges are rounded up to the full range / STEP**k
@@ -47,13 +49,17 @@ class RangeReach:
         k = math.floor(math.log(full / range_m, STEP) + 1e-12)
         return k, full / STEP**k
 
-    def tables(self, range_m: float) -> Callable[[int], Reach]:
+    def tables(self, range_m: float) -> Callable[[int], Reach | TableReach]:
         """The reach function for legs of at most ``range_m`` metres.
 
         A table already built with a larger limit (a longer range's, or the shared one) serves
         as it is: a search only flies the legs its SoC allows, so a wider table changes nothing
         but its size. Where the limit still spans half the network's extent, the cut tables
         would hold nearly every rooftop anyway and the shared ones are used."""
+        table = hop_table(self.idx)
+        if table.ready and table.range_m >= self.idx.range_m:
+            cut = min(range_m, self.idx.range_m) * (1 + 1e-12)
+            return lambda i: table.reach(i, cut)
         k, limit = self.limit(range_m)
         if k == 0 or limit >= 0.5 * self._extent():
             return self.idx.reach

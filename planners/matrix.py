@@ -21,14 +21,14 @@ import statistics
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import networkx as nx
 
 from planners.compare import random_requests, typical_trip_s, with_busy_windows
 from planners.energy import DroneProfile
 from planners.plan import Plan, Request
-from planners.registry import make_planner
+from planners.registry import Prepares, make_planner
 from planners.verify import verify
 
 Tick = Callable[[], None]
@@ -107,14 +107,6 @@ def pct(xs: Sequence[float], q: float) -> float:
     """The ``q`` quantile of ``xs`` (nearest rank)."""
     s = sorted(xs)
     return s[min(len(s) - 1, round(q * (len(s) - 1)))]
-
-
-@runtime_checkable
-class Prepares(Protocol):
-    """A back-end with work of its own to do once per network before its first plan."""
-
-    def prepare(self) -> None:
-        """Do it now (a plan would do it on first need)."""
 
 
 def run_cell(cell: Cell, planners: Sequence[str], *, tick: Tick | None = None) -> list[CellStats]:
@@ -203,5 +195,5 @@ def markdown(rows: Sequence[CellStats]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["DRONES", "HEADER", "Cell", "CellStats", "Prepares", "cell_requests", "markdown", "pct",
+__all__ = ["DRONES", "HEADER", "Cell", "CellStats", "cell_requests", "markdown", "pct",
            "row_cells", "run_cell"]

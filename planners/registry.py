@@ -9,7 +9,7 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 from planners.energy import DroneProfile
 from planners.plan import PlanResult, Request
@@ -23,6 +23,15 @@ class Planner(Protocol):
     def plan(self, request: Request) -> PlanResult:
         """The fastest plan it finds for ``request``, or an ``Infeasible`` with a reason."""
         ...
+
+
+@runtime_checkable
+class Prepares(Protocol):
+    """A back-end with work of its own to do once per network before its first plan (a
+    ground station does it when it loads the map, off its screen's thread)."""
+
+    def prepare(self) -> None:
+        """Do it now (a plan would do it on first need)."""
 
 
 Factory = Callable[[Any, DroneProfile], Planner]

@@ -26,7 +26,12 @@ import networkx as nx
 import numpy as np
 import numpy.typing as npt
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import breadth_first_order, dijkstra, minimum_spanning_tree
+from scipy.sparse.csgraph import (
+    breadth_first_order,
+    connected_components,
+    dijkstra,
+    minimum_spanning_tree,
+)
 
 from planners.energy import DroneProfile, drain_rate
 from planners.plan import Infeasible, Request
@@ -102,7 +107,8 @@ class NetworkIndex:
     """Arrays and cached reach tables for one network and drone profile."""
 
     def __init__(self, graph: nx.Graph, profile: DroneProfile) -> None:
-        self.graph = graph
+        # No reference to ``graph`` is kept: ``network_index`` caches an index per graph as
+        # long as the graph lives, which a reference from the index would make forever.
         self.profile = profile
         self.ids: list[str] = [str(n) for n in graph.nodes]
         self.index: dict[str, int] = {n: k for k, n in enumerate(self.ids)}
@@ -145,6 +151,7 @@ class NetworkIndex:
         self._reach: dict[int, Reach] = {}
         self._dist_from: dict[int, FloatArray] = {}
         self.mst: Any = None  # minimum spanning forest, for diagnoses
+        self._component: IntArray | None = None  # each node's connected component
 
     def reach(self, i: int) -> Reach:
         """The reach table of node ``i`` (computed on first use, then cached)."""
@@ -226,7 +233,9 @@ class NetworkIndex:
 
     def connected(self, i: int, j: int) -> bool:
         """Whether ``i`` and ``j`` are in one connected component of the network."""
-        return bool(nx.has_path(self.graph, self.ids[i], self.ids[j]))
+        if self._component is None:
+            self._component = connected_components(self.csr, directed=False)[1]
+        return bool(self._component[i] == self._component[j])
 
     def drain(self, payload_kg: float) -> float:
         """SoC per second of flight with ``payload_kg``."""

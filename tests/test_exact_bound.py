@@ -239,9 +239,10 @@ def test_prepare_builds_the_hop_table_once_for_every_later_plan(city: nx.Graph) 
     assert again is not None and again[0] is first[0]  # the same arrays: never built again
 
 
+@pytest.mark.parametrize("drone", sorted(DRONES))
 @pytest.mark.parametrize("payload", [0.0, 0.4, 1.5])
-def test_hop_weights_by_interpolation_are_the_weights(payload: float) -> None:
-    profile, _ = DRONES["slow-charge"]
+def test_hop_weights_from_their_lines_are_the_weights(drone: str, payload: float) -> None:
+    profile, _ = DRONES[drone]
     per_m = (profile.drain_per_s + 0.002 * payload) / profile.speed_mps
     costs = HopCosts(profile, per_m, profile.charge_per_s)
     d = np.concatenate([np.linspace(0.0, 1.2 * costs.last_m, 2001), [costs.hop_m, costs.last_m]])
@@ -251,4 +252,5 @@ def test_hop_weights_by_interpolation_are_the_weights(payload: float) -> None:
         assert np.array_equal(np.isinf(got), np.isinf(want))
         fin = np.isfinite(want)
         assert fin.sum() > 1000
-        assert np.allclose(got[fin], want[fin], rtol=0, atol=1e-9)
+        assert np.all(got[fin] <= want[fin])  # never above: the bound stays admissible
+        assert np.allclose(got[fin], want[fin], rtol=1e-10, atol=0)

@@ -320,3 +320,22 @@ def test_abort_lands_at_a_rooftop_and_land_now_lands_where_it_is(sydney: Any) ->
                         and slot.telemetry.landed.value == "on_ground", 5, "on the ground")
 
     asyncio.run(run())
+
+
+def test_the_map_loads_with_the_planners_precomputing_off_the_screen(testbed: Any) -> None:
+    # ``exact``'s hop table (planners.exact_hops) is built by a worker as the map loads, so the
+    # first long trip does not wait for it; the testbed's short trips would never build it.
+    from planners.exact_hops import hop_table
+
+    city, graph, profile = testbed
+    graph = graph.copy()  # an index of its own: no other test has built its table
+
+    async def run() -> None:
+        app = SkywayApp(GcsSetup(city=city, graph=graph, profile=profile, vehicles=(),
+                                 planner="exact"))
+        async with app.run_test(size=SIZE) as pilot:
+            planner: Any = app.planners.get(app.graph, "exact")
+            await until(pilot, lambda: hop_table(planner.idx).ready, 20, "the hop table")
+            assert app.planners.get(app.graph, "exact") is planner  # made once, then kept
+
+    asyncio.run(run())

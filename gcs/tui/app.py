@@ -9,7 +9,7 @@ UI never blocks. Widgets only show state; decisions stay in the planners and the
 from __future__ import annotations
 
 import asyncio
-import threading
+import contextlib
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -39,11 +39,19 @@ from gcs.tui.links import VehicleLinks
 from gcs.tui.mapview import MapView
 from gcs.tui.mission import MissionControl, MissionEnded, MissionEvent
 from gcs.tui.pads import PadDispatch
+from gcs.tui.planning import PlannerCache
 from gcs.tui.plantable import CompareTable, PlanTable, clock
 from gcs.tui.scene import Scene
 from gcs.tui.slots import VehicleSlot
 from gcs.tui.telemetry import TelemetryPanel
-from planners import Infeasible, Plan, PlanResult, Request, RequestError
+from planners import (
+    Infeasible,
+    Plan,
+    PlanResult,
+    Request,
+    RequestError,
+    default_planner,
+)
 
 if TYPE_CHECKING:
     from gcs.tui.vehicles import VehiclesPanel
@@ -115,8 +123,7 @@ class SkywayApp(App[None]):
         self.world = SimWorld(setup.speedup)
         self.speedup = setup.speedup  # the in-process simulated vehicles' playback speed
         self.flight_log: Path | None = None  # the last mission's JSON Lines log
-        self._planners: dict[tuple[str, float], Any] = {}
-        self._planner_lock = threading.Lock()
+        self.planners = PlannerCache(setup.profile)
         self._next_pick = "source"
         self.pads = PadDispatch(self)
         self.missions = MissionControl(self)
@@ -170,6 +177,7 @@ class SkywayApp(App[None]):
             self.connect_vehicle(url)
         self.set_interval(0.25, self.vehicle_links.check_links)
         self.set_interval(0.5, self.pads.sync)
+        self._prepare_job(self.setup.planner or default_planner())
 
     # ------------------------------------------------------------------------------- helpers
     @property
@@ -196,23 +204,6 @@ class SkywayApp(App[None]):
             view.destination = self.names.get(self.query_one("#destination", Input).value.strip())
         except Exception:
             return
-
-    def _planner(self, name: str, payload_kg: float = 0.0) -> Any:
-        """A planner of back-end ``name`` for this network, made once per payload (it may
-        precompute).
-
-        It plans with the reserve raised by the runner's margin for that payload, as ``skyway
-        fly`` does, so that the flown SoC stays above the reserve."""
-        from gcs.runner import RunnerOptions, planning_profile
-        from planners import make_planner
-
-        key = (name, payload_kg)
-        with self._planner_lock:
-            if key not in self._planners:
-                profile = planning_profile(self.profile, RunnerOptions().reserve_margin,
-                                           payload_kg=payload_kg)
-                self._planners[key] = make_planner(name, self.graph, profile)
-            return self._planners[key]
 
     def _form_request(self) -> tuple[FormValues, Request] | None:
         """The form's request, or None with the reason shown in the form."""
@@ -247,11 +238,20 @@ class SkywayApp(App[None]):
     def _nodes_changed(self) -> None:
         self._sync_map_marks()
 
+    @work(thread=True, exclusive=True, group="prepare")
+    def _prepare_job(self, name: str) -> None:
+        """The back-end's once-per-network work, done as the map loads and off the screen's
+        thread, so that the first plan need not wait for it (one asked meanwhile waits only
+        for the rest)."""
+        with contextlib.suppress(KeyError):  # an unknown back-end: the form says so on use
+            self.planners.prepare(self.graph, name)
+
     @work(thread=True, exclusive=True, group="plan")
     def _plan_job(self, planner: str, request: Request) -> None:
         graph = self.graph
         try:
-            result: PlanResult = self._planner(planner, request.payload_kg).plan(request)
+            result: PlanResult = self.planners.get(graph, planner, request.payload_kg).plan(
+                request)
         except (KeyError, ValueError) as exc:  # unknown back-end or node, named in the message
             result = Infeasible(planner=planner, reason=str(exc).strip("'\""),
                                 source=request.source, destination=request.destination)
@@ -296,10 +296,11 @@ class SkywayApp(App[None]):
 
     @work(thread=True, exclusive=True, group="plan")
     def _compare_job(self, request: Request) -> None:
+        graph = self.graph
         results: list[PlanResult] = []
         for name in self.backend_names:
             try:
-                results.append(self._planner(name, request.payload_kg).plan(request))
+                results.append(self.planners.get(graph, name, request.payload_kg).plan(request))
             except (KeyError, ValueError) as exc:
                 results.append(Infeasible(planner=name, reason=str(exc)))
         self.call_from_thread(self._show_compare, results)
@@ -400,9 +401,7 @@ class SkywayApp(App[None]):
 
     def set_graph(self, graph: Any) -> None:
         """Plan on ``graph`` from now on: the planners made for the old network are dropped."""
-        with self._planner_lock:
-            self.graph = graph
-            self._planners.clear()
+        self.graph = graph
 
     def replan_shown(self) -> None:
         """Plan the request of the plan shown again, on the current network."""

@@ -1,0 +1,122 @@
+"""The hop table's rows as ``exact``'s reach tables (planners.exact_hops.TableReach): the same
+rooftops, distances and shortest paths as the per-node Dijkstra, the same plans, one build
+when several threads ask at once."""
+
+from __future__ import annotations
+
+import gc
+import itertools
+import threading
+import weakref
+from dataclasses import replace
+
+import networkx as nx
+import pytest
+
+from maps.network import build_network
+from maps.pads import with_busy
+from maps.synth import synth_city
+from planners.exact import ExactPlanner
+from planners.exact_hops import HopTable, hop_table
+from planners.matrix import DRONES, Cell, cell_requests
+from planners.plan import Plan
+from planners.search import network_index
+from planners.verify import verify
+from tests.helpers_graphs import PROFILE
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_a_table_row_is_the_rooftops_reach_with_its_shortest_paths(seed: int) -> None:
+    c = synth_city(250, seed=7 + seed)  # lines of sight shorter than a battery: paths zig-zag
+    g = build_network(c, width_m=2.0, max_range_m=c.max_range_m)
+    idx = network_index(g, DRONES["slow-charge"][0])
+    table = HopTable(idx, idx.range_m)
+    walked = 0
+    for i in range(len(idx.ids)):
+        want = idx.reach(i)
+        for cut in (idx.range_m * (1 + 1e-12), idx.range_m / 2):
+            got = table.reach(i, cut)
+            keep = want.dist <= cut
+            assert got.nodes.tolist() == want.nodes[keep].tolist()
+            assert got.dist == pytest.approx(want.dist[keep], abs=1e-9)
+            for j, dist in zip(got.nodes[::5].tolist(), got.dist[::5].tolist(), strict=True):
+                assert got.distance_to(j) == dist
+                path = got.path_to(j)
+                assert path[0] == i and path[-1] == j
+                length = sum(g.edges[idx.ids[u], idx.ids[v]]["length"]
+                             for u, v in itertools.pairwise(path))  # edges, or KeyError
+                assert length == pytest.approx(dist, abs=1e-9)
+                walked += len(path) > 2
+        outside = [j for j in range(len(idx.ids)) if j != i and j not in set(want.nodes.tolist())]
+        assert all(table.reach(i, idx.range_m).distance_to(j) == float("inf") for j in outside)
+    assert walked > 1000  # many paths zig-zag over other roofs: the walk back is exercised
+
+
+@pytest.mark.parametrize(("drone", "busy"), [("slow-charge", 0.3), ("heavy-lift", 0.1)])
+def test_exact_plans_the_same_on_the_table_rows_as_on_dijkstra(drone: str, busy: float) -> None:
+    c = synth_city(250, seed=5)
+    g = build_network(c, width_m=2.0, max_range_m=c.max_range_m)
+    profile, payload = DRONES[drone]
+    cell = Cell(city="synth-250", graph=g, profile=profile, busy_fraction=busy,
+                max_payload_kg=payload, requests=40, seed=4)
+    net, reqs = cell_requests(cell)
+    # The same network with its rooftops in reverse order: another geometry to the hop table
+    # (planners.exact_hops shares tables by it), so it has none unless it builds one.
+    other = nx.Graph(**net.graph)
+    other.add_nodes_from(reversed(list(net.nodes(data=True))))
+    other.add_edges_from(net.edges(data=True))
+    on_rows = ExactPlanner(net, profile)
+    on_rows.prepare()
+    on_dijkstra = ExactPlanner(other, profile, hops=False)
+    planned = 0
+    for r in reqs:
+        a, b = on_rows.plan(r), on_dijkstra.plan(r)
+        assert type(a) is type(b), r
+        if isinstance(a, Plan) and isinstance(b, Plan):
+            assert a.arrive_s == pytest.approx(b.arrive_s, abs=1e-6), r
+            assert verify(a, net, profile, r) == []
+            planned += 1
+    assert hop_table(on_rows.idx).ready and not hop_table(on_dijkstra.idx).ready
+    assert planned >= 30
+
+
+def test_threads_asking_at_once_build_the_table_once() -> None:
+    c = synth_city(250, seed=6)
+    g: nx.Graph = build_network(c, width_m=2.0, max_range_m=c.max_range_m)
+    table = HopTable(network_index(g, PROFILE), network_index(g, PROFILE).range_m)
+    start = threading.Barrier(4)
+    got: list[object] = []
+
+    def ask() -> None:
+        start.wait()
+        pairs = table.pairs()
+        assert pairs is not None
+        got.append(pairs[0])
+
+    threads = [threading.Thread(target=ask) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(got) == 4 and all(x is got[0] for x in got)  # one build, shared by all
+
+
+def test_networks_of_one_geometry_share_a_table_and_none_outlives_its_network() -> None:
+    c = synth_city(250, seed=8)
+    g = build_network(c, width_m=2.0, max_range_m=c.max_range_m)
+    profile = DRONES["slow-charge"][0]
+    node = next(iter(g.nodes))
+    busy = with_busy(g, node, (0.0, 600.0))  # a replan's network: other pads, same edges
+    table = hop_table(network_index(g, profile))
+    assert hop_table(network_index(busy, profile)) is table
+    assert hop_table(network_index(busy, replace(profile, reserve=0.3))) is table  # shorter range
+    fewer = g.copy()
+    fewer.remove_edge(*next(iter(g.edges)))
+    assert hop_table(network_index(fewer, profile)) is not table
+    # Nothing keeps a network's index or table alive but the network itself.
+    table.pairs()
+    alive = [weakref.ref(x) for x in (fewer, network_index(fewer, profile),
+                                       hop_table(network_index(fewer, profile)))]
+    del fewer
+    gc.collect()
+    assert [r() for r in alive] == [None, None, None]
