@@ -116,7 +116,6 @@ import math
 from typing import Any
 
 from planners.energy import DroneProfile
-from planners.exact_hops import hop_table
 from planners.exact_reach import RangeReach
 from planners.exact_rules import trip_floor
 from planners.exact_search import HopBound, Label, LabelSearch, lower_bound
@@ -146,7 +145,8 @@ class ExactPlanner:
     on trips that need more than ``hop_landings`` landings (below, it costs more than it saves),
     and a first trial ``hop_trial`` above its floor; ``network_hops`` gives that search the
     hops' network lengths (planners.exact_hops, built once per network) instead of straight
-    lines. None of them changes the answer, only how fast it comes.
+    lines, and its rows to the search as reach tables. None of them changes the answer, only
+    how fast it comes.
     """
 
     name = "exact"
@@ -166,7 +166,7 @@ class ExactPlanner:
         self.trials = trials
         self.hop_trial = hop_trial
         self._paper = PaperPlanner(graph, profile)
-        self._ranged = RangeReach(self.idx)
+        self._ranged = RangeReach(self.idx, rows=network_hops)
         self._labels = LabelSearch(self.idx, profile, hops=hops, min_landings=hop_landings,
                                    network_hops=network_hops)
         self.last_labels = 0  # labels the last ``plan`` expanded, over all its searches
@@ -297,7 +297,7 @@ class ExactPlanner:
         if keep.sum() > self.subnetwork * len(keep):
             return self._ranged.tables(legs), idx.distances_from
         reach, distances = idx.reach_within(keep, legs)
-        if hop_table(idx).ready:
+        if self._ranged.table() is not None:
             # The hop table's rows cost no search; their legs may leave the subnetwork, which
             # only plans that cannot beat the bound do (module docstring, "Bounds").
             return self._ranged.tables(legs), distances

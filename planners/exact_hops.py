@@ -19,6 +19,7 @@ back over the network's edges only for the legs of the plan returned.
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import math
 import threading
@@ -33,6 +34,9 @@ from scipy.sparse.csgraph import dijkstra
 from planners.search import NetworkIndex
 
 CHUNK = 256  # Dijkstra sources per call (scipy returns a dense row per source)
+SAMPLE = 64  # rows whose reach estimates a table's size before it is built
+SHARE = 1.15  # a table serves a range down to its own / SHARE (its cost grows with its range)
+KEEP = 2  # tables kept after their last index is gone
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,6 +108,14 @@ class HopTable:
         t0 = time.perf_counter()
         n = self.csr.shape[0]
         limit = self.range_m * (1 + 1e-12)
+        if n > SAMPLE:
+            # A sample of rows first: a table far over the cap is then given up at once
+            # rather than after most of its build.
+            rows = np.linspace(0, n - 1, SAMPLE).astype(np.intp)
+            dist = dijkstra(self.csr, directed=True, indices=rows, limit=limit)
+            if (np.isfinite(dist).sum() - SAMPLE) * n / (2 * SAMPLE) > 1.25 * self.max_pairs:
+                self._too_big = True
+                return
         parts_a: list[np.ndarray] = []
         parts_b: list[np.ndarray] = []
         parts_d: list[np.ndarray] = []
@@ -183,9 +195,13 @@ class HopTable:
 
 _TABLES: weakref.WeakKeyDictionary[NetworkIndex, HopTable] = weakref.WeakKeyDictionary()
 # By geometry: a copy of a network with other pads (a busy window, a charger fewer: every
-# replan and reservation makes one) or another drone's index on it has the same edges, and
-# a table of a longer range serves a shorter one. Alive while an index uses it.
-_SHARED: weakref.WeakValueDictionary[bytes, HopTable] = weakref.WeakValueDictionary()
+# replan and reservation makes one) or another reserve's index on it has the same edges, and
+# a table of a slightly longer range serves a shorter one. Alive while an index uses it, and
+# the last few used are kept besides: a ground station drops its planners when a pad changes
+# and makes new ones on the new network, which should not build the table again.
+_SHARED: weakref.WeakValueDictionary[tuple[bytes, float], HopTable] = (
+    weakref.WeakValueDictionary())
+_RECENT: collections.deque[HopTable] = collections.deque(maxlen=KEEP)
 _LOCK = threading.Lock()
 
 
@@ -205,10 +221,15 @@ def hop_table(idx: NetworkIndex) -> HopTable:
         got = _TABLES.get(idx)
         if got is None:
             key = _geometry(idx)
-            got = _SHARED.get(key)
-            if got is None or got.range_m < idx.range_m:
-                got = _SHARED[key] = HopTable(idx, idx.range_m)
+            fits = [t for (k, r), t in _SHARED.items()
+                    if k == key and idx.range_m <= r <= idx.range_m * SHARE]
+            got = min(fits, key=lambda t: t.range_m) if fits else None
+            if got is None:
+                got = _SHARED[key, idx.range_m] = HopTable(idx, idx.range_m)
             _TABLES[idx] = got
+            if got in _RECENT:
+                _RECENT.remove(got)
+            _RECENT.append(got)
         return got
 
 

@@ -17,7 +17,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
-from planners.exact_hops import TableReach, hop_table
+from planners.exact_hops import HopTable, TableReach, hop_table
 from planners.search import NetworkIndex, Reach
 
 STEP = 1.25  # ranges are rounded up to the full range / STEP**k
@@ -26,8 +26,9 @@ STEP = 1.25  # ranges are rounded up to the full range / STEP**k
 class RangeReach:
     """Reach tables of one network index, per range step (computed on first use, cached)."""
 
-    def __init__(self, idx: NetworkIndex, *, max_tables: int = 20_000) -> None:
+    def __init__(self, idx: NetworkIndex, *, max_tables: int = 20_000, rows: bool = True) -> None:
         self.idx = idx
+        self.rows = rows  # the hop table's rows once it is built (planners.exact_hops)
         self.max_tables = max_tables  # cached tables at most, over all steps
         self._steps: dict[int, dict[int, Reach]] = {}
         self._count = 0
@@ -49,6 +50,13 @@ class RangeReach:
         k = math.floor(math.log(full / range_m, STEP) + 1e-12)
         return k, full / STEP**k
 
+    def table(self) -> HopTable | None:
+        """The built hop table whose rows serve as reach tables, if rows are on and it is."""
+        if not self.rows:
+            return None
+        table = hop_table(self.idx)
+        return table if table.ready and table.range_m >= self.idx.range_m else None
+
     def tables(self, range_m: float) -> Callable[[int], Reach | TableReach]:
         """The reach function for legs of at most ``range_m`` metres.
 
@@ -56,8 +64,8 @@ class RangeReach:
         as it is: a search only flies the legs its SoC allows, so a wider table changes nothing
         but its size. Where the limit still spans half the network's extent, the cut tables
         would hold nearly every rooftop anyway and the shared ones are used."""
-        table = hop_table(self.idx)
-        if table.ready and table.range_m >= self.idx.range_m:
+        table = self.table()
+        if table is not None:
             cut = min(range_m, self.idx.range_m) * (1 + 1e-12)
             return lambda i: table.reach(i, cut)
         k, limit = self.limit(range_m)

@@ -17,7 +17,7 @@ from maps.network import build_network
 from maps.pads import with_busy
 from maps.synth import synth_city
 from planners.exact import ExactPlanner
-from planners.exact_hops import HopTable, hop_table
+from planners.exact_hops import KEEP, HopTable, hop_table
 from planners.matrix import DRONES, Cell, cell_requests
 from planners.plan import Plan
 from planners.search import network_index
@@ -109,14 +109,40 @@ def test_networks_of_one_geometry_share_a_table_and_none_outlives_its_network() 
     busy = with_busy(g, node, (0.0, 600.0))  # a replan's network: other pads, same edges
     table = hop_table(network_index(g, profile))
     assert hop_table(network_index(busy, profile)) is table
-    assert hop_table(network_index(busy, replace(profile, reserve=0.3))) is table  # shorter range
-    fewer = g.copy()
-    fewer.remove_edge(*next(iter(g.edges)))
+    assert hop_table(network_index(busy, replace(profile, reserve=0.2))) is table  # a bit shorter
+    assert hop_table(network_index(busy, replace(profile, reserve=0.4))) is not table  # far shorter
+    edges = list(g.edges)
+
+    def without(k: int) -> nx.Graph:  # another geometry: an edge fewer
+        out = g.copy()
+        out.remove_edge(*edges[k])
+        return out
+
+    fewer = without(0)
     assert hop_table(network_index(fewer, profile)) is not table
-    # Nothing keeps a network's index or table alive but the network itself.
-    table.pairs()
-    alive = [weakref.ref(x) for x in (fewer, network_index(fewer, profile),
-                                       hop_table(network_index(fewer, profile)))]
+    # Nothing keeps a network or its index alive but the network itself. Its table is kept a
+    # while (the last KEEP used) for the next network of that geometry, then let go.
+    refs = [weakref.ref(fewer), weakref.ref(network_index(fewer, profile))]
+    kept = weakref.ref(hop_table(network_index(fewer, profile)))
     del fewer
     gc.collect()
-    assert [r() for r in alive] == [None, None, None]
+    assert [r() for r in refs] == [None, None]
+    assert hop_table(network_index(without(0), profile)) is kept()  # a new copy finds it
+    others = [without(k) for k in range(1, KEEP + 1)]
+    for h in others:
+        hop_table(network_index(h, profile))
+    gc.collect()
+    assert kept() is None
+
+
+def test_a_table_over_its_cap_is_refused_and_one_at_it_is_built() -> None:
+    c = synth_city(250, seed=9)
+    g = build_network(c, width_m=2.0, max_range_m=c.max_range_m)
+    idx = network_index(g, DRONES["slow-charge"][0])
+    full = HopTable(idx, idx.range_m).pairs()
+    assert full is not None
+    count = len(full[0])
+    at_cap = HopTable(idx, idx.range_m, max_pairs=count).pairs()  # the sample must not refuse it
+    assert at_cap is not None and len(at_cap[0]) == count
+    assert HopTable(idx, idx.range_m, max_pairs=count - 1).pairs() is None
+    assert HopTable(idx, idx.range_m, max_pairs=count // 3).pairs() is None
