@@ -28,7 +28,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from _cities import city
+from _cities import MORE_DRONES, city
 
 from planners.matrix import DRONES, HEADER, Cell, CellStats, row_cells, run_cell
 
@@ -70,7 +70,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="a smaller sample (20 per cell)")
     ap.add_argument("--requests", type=int, default=None, help="requests per cell (60)")
     ap.add_argument("--sizes", default="250,1000,5000")
-    ap.add_argument("--drones", default=",".join(DRONES))
+    ap.add_argument("--drones", default=",".join(DRONES),
+                    help=f"the matrix's {', '.join(DRONES)}, or {', '.join(MORE_DRONES)}")
     ap.add_argument("--busy", default="0,0.1,0.3")
     ap.add_argument("--planners", default="exact,mixed,paper,milp")
     ap.add_argument("--milp-sizes", default="250,1000",
@@ -97,7 +98,10 @@ def main() -> None:
     for n, drone, busy in plan:
         if n not in graphs:
             graphs[n] = city(n, cache)
-        profile, payload = DRONES[drone]
+        if drone not in DRONES and drone not in MORE_DRONES:
+            msg = f"--drones: unknown drone {drone!r}; known: {', '.join([*DRONES, *MORE_DRONES])}"
+            raise SystemExit(msg)
+        profile, payload = DRONES[drone] if drone in DRONES else MORE_DRONES[drone]
         cell = Cell(city=f"synth-{n}", graph=graphs[n], profile=profile, busy_fraction=busy,
                     max_payload_kg=payload, requests=n_req, seed=args.seed)
         milp_sizes = {int(x) for x in args.milp_sizes.split(",") if x}

@@ -37,6 +37,7 @@ CHUNK = 256  # Dijkstra sources per call (scipy returns a dense row per source)
 SAMPLE = 64  # rows whose reach estimates a table's size before it is built
 SHARE = 1.15  # a table serves a range down to its own / SHARE (its cost grows with its range)
 KEEP = 2  # tables kept after their last index is gone
+GATHER = 4  # a pair gathered from a row costs about as much as this many pairs masked
 
 
 @dataclass(frozen=True, slots=True)
@@ -184,13 +185,24 @@ class HopTable:
         in the same order; None as ``pairs``."""
         if self.pairs() is None or self._a is None or self._b is None or self._d is None:
             return None
-        # One pass of cheap masks over every pair beats gathering the rows of ``use`` (a
-        # request may land on a third of the city, and index arithmetic costs more per pair).
-        keep = np.repeat(use, self._cnt)
-        keep &= use.take(self._b)
-        keep &= self._d <= max_m * (1 + 1e-12)
-        ok = np.flatnonzero(keep)
-        return self._a.take(ok), self._b.take(ok), self._d.take(ok)
+        rows = np.flatnonzero(use)
+        lens = self._cnt.take(rows)
+        read = int(lens.sum())
+        lim = max_m * (1 + 1e-12)
+        if read * GATHER > len(self._d):
+            # Most rows: one pass of cheap masks over every pair costs less than gathering
+            # those rows (index arithmetic per pair costs about GATHER masks).
+            keep = np.repeat(use, self._cnt)
+            keep &= use.take(self._b)
+            keep &= self._d <= lim
+            ok = np.flatnonzero(keep)
+            return self._a.take(ok), self._b.take(ok), self._d.take(ok)
+        starts = self._ptr.take(rows)
+        # The concatenated ranges starts[i] .. starts[i] + lens[i].
+        at = np.repeat(starts - (np.cumsum(lens) - lens), lens) + np.arange(read)
+        b, d = self._b.take(at), self._d.take(at)
+        ok = np.flatnonzero(use.take(b) & (d <= lim))
+        return np.repeat(rows, lens).take(ok), b.take(ok), d.take(ok)
 
 
 _TABLES: weakref.WeakKeyDictionary[NetworkIndex, HopTable] = weakref.WeakKeyDictionary()

@@ -11,6 +11,7 @@ import weakref
 from dataclasses import replace
 
 import networkx as nx
+import numpy as np
 import pytest
 
 from maps.network import build_network
@@ -146,3 +147,23 @@ def test_a_table_over_its_cap_is_refused_and_one_at_it_is_built() -> None:
     assert at_cap is not None and len(at_cap[0]) == count
     assert HopTable(idx, idx.range_m, max_pairs=count - 1).pairs() is None
     assert HopTable(idx, idx.range_m, max_pairs=count // 3).pairs() is None
+
+
+@pytest.mark.parametrize("share", [0.03, 0.15, 0.6, 1.0])
+def test_a_requests_pairs_are_those_of_the_table_among_its_rooftops(share: float) -> None:
+    # Few rooftops: their rows are gathered; many: the whole table is masked. Same pairs.
+    c = synth_city(250, seed=10)
+    g = build_network(c, width_m=2.0, max_range_m=c.max_range_m)
+    idx = network_index(g, DRONES["slow-charge"][0])
+    table = HopTable(idx, idx.range_m)
+    full = table.pairs()
+    assert full is not None
+    use = np.random.default_rng(int(share * 100)).random(len(idx.ids)) < share
+    for max_m in (idx.range_m, idx.range_m / 3):
+        got = table.among(use, max_m)
+        assert got is not None
+        a, b, d = full
+        want = np.flatnonzero(use[a] & use[b] & (d <= max_m * (1 + 1e-12)))
+        assert len(want) > 0
+        for x, y in zip(got, (a[want], b[want], d[want]), strict=True):
+            assert np.array_equal(x, y)  # the same pairs in the same (row-major) order
