@@ -31,13 +31,10 @@ from gcs.tui.help import HelpScreen
 from gcs.tui.mapview import BUSY_GLYPH, FG, FG_BUSY, MapView
 from gcs.tui.pads import busy_windows
 from gcs.tui.slots import LinkState
+from links.vehicle import LandedState
 from planners.plan import Plan, Request
 from planners.registry import backends, make_planner
 from tests.helpers_tui import logged
-
-# djitellopy binds UDP 8889/8890 process-wide, and the emulator a fixed loopback port: under
-# pytest-xdist every Tello test runs in the one worker of this group.
-pytestmark = pytest.mark.xdist_group("tello")
 
 SIZE = (150, 45)
 
@@ -197,6 +194,9 @@ def test_command_bar_flies_the_selected_sim_with_mavproxy_words(testbed: Any) ->
                 bar.insert_text_at_cursor(line)  # typed at once: see test_tui_app.type_into
                 await pilot.press("enter")
                 await _until(pilot, logged(app, f"{line}: done"))
+            # "done" is the vehicle's word; the slot's telemetry shows it a poll later.
+            await _until(pilot, lambda: slot.telemetry is not None
+                         and slot.telemetry.landed == LandedState.IN_AIR, 5)
             t = slot.telemetry
             assert t is not None and t.armed and z0 + 2.0 < t.z < z0 + 3.5  # climbed about 3 m
             bar.insert_text_at_cursor("takeoff x")
@@ -205,6 +205,8 @@ def test_command_bar_flies_the_selected_sim_with_mavproxy_words(testbed: Any) ->
             bar.insert_text_at_cursor("land")
             await pilot.press("enter")
             await _until(pilot, lambda: "land: done" in app.event_log.lines_text, 20)
+            await _until(pilot, lambda: slot.telemetry is not None
+                         and slot.telemetry.landed == LandedState.ON_GROUND, 5)
             assert slot.telemetry is not None and slot.telemetry.z < z0 + 0.5
 
     asyncio.run(run())
@@ -249,6 +251,9 @@ def test_skyway_gcs_rejects_bad_options_with_one_line(capsys: pytest.CaptureFixt
     assert exc.value.code == 2
 
 
+# djitellopy binds UDP 8889/8890 process-wide, and the emulator a fixed loopback port: under
+# pytest-xdist every Tello test runs in the one worker of this group.
+@pytest.mark.xdist_group("tello")
 def test_switch_between_sim_and_a_tello_emulator_each_with_its_own_telemetry(
     testbed: Any,
 ) -> None:
@@ -335,13 +340,15 @@ def test_command_bar_completes_node_names_after_a_pad_verb() -> None:
 
 
 async def _command(pilot: Any, line: str) -> None:
-    """Type a line into the command bar and press enter."""
+    """Enter a line in the command bar, submitted by the Input's own action rather than an
+    enter key: with a flight running the app never idles, and a pilot key press waits for
+    idleness up to a second at a time. Returns once the app has taken it (it clears the bar)."""
     bar = pilot.app.query_one("#command", Input)
     bar.focus()
-    await pilot.pause()
+    await _until(pilot, lambda: bar.has_focus)
     bar.value = line
-    await pilot.press("enter")
-    await pilot.pause()
+    await bar.action_submit()
+    await _until(pilot, lambda: bar.value == "")
 
 
 def _cell_text(view: MapView, node: str, graph: Any) -> tuple[str, Any]:

@@ -88,16 +88,22 @@ async def until(pilot: Pilot[Any], cond: Callable[[], bool], timeout: float, wha
 
 
 async def enter_order(pilot: Pilot[Any], text: str) -> None:
-    """Put ``text`` in the new-order field and press enter (pasted, not typed key by key: a
-    loaded machine makes every simulated key press wait for the app to go idle)."""
+    """Put ``text`` in the new-order field and submit it by the Input's own action (pasted,
+    not typed, and no enter key: with a fleet flying the app never idles, and each pilot key
+    press waits for idleness up to a second at a time). Returns once the panel has taken it
+    (it clears the field)."""
     field = pilot.app.query_one("#fleet-order", Input)
     field.focus()
-    await pilot.pause()
-    assert field.has_focus
+    t0 = time.monotonic()
+    while not field.has_focus:
+        assert time.monotonic() - t0 < 10, "the order field never took the focus"
+        await pilot.pause(0.05)
     field.value = ""
     field.insert_text_at_cursor(text)
-    await pilot.press("enter")
-    await pilot.pause()
+    await field.action_submit()
+    while field.value:
+        assert time.monotonic() - t0 < 10, f"the order {text!r} was never taken"
+        await pilot.pause(0.05)
 
 
 def all_delivered(app: SkywayApp, ids: set[str]) -> Callable[[], bool]:
