@@ -144,7 +144,12 @@ def _read_batch(path: str) -> list[tuple[int, Any]]:
 
 
 def _run_batch(planner: Any, graph: Any, profile: Any, lines: list[tuple[int, Any]]) -> int:
-    """Plan every request in order, one JSON line each."""
+    """Plan every request in order, one JSON line each. A back-end with once-per-network work
+    (``planners.Prepares``) does it first, so no request's ``solve_ms`` carries it."""
+    from planners.registry import Prepares
+
+    if len(lines) > 1 and isinstance(planner, Prepares):
+        planner.prepare()
     code = 0
     for _no, request in lines:
         result = planner.plan(request)

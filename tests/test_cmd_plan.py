@@ -3,6 +3,7 @@ process."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -118,3 +119,23 @@ def test_console_script_end_to_end() -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["feasible"] is True
+
+
+def test_a_batch_prepares_its_planner_before_the_first_request(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # ``exact``'s hop table (planners.exact_hops) is built before the batch, not inside the
+    # first long trip's solve time; these short trips alone would never build it.
+    from gcs.cmd_map import network_from_args
+    from gcs.cmd_plan import _run_batch
+    from planners.exact import ExactPlanner
+    from planners.exact_hops import hop_table
+
+    _city, graph, profile = network_from_args(argparse.Namespace(map="testbed", drone=None))
+    graph = graph.copy()  # an index of its own: no other test has built its table
+    planner = ExactPlanner(graph, profile)
+    assert not hop_table(planner.idx).ready
+    lines = [(1, Request("A", "B")), (2, Request("B", "C"))]
+    assert _run_batch(planner, graph, profile, lines) == 0
+    assert len(capsys.readouterr().out.splitlines()) == 2
+    assert hop_table(planner.idx).ready
