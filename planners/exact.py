@@ -87,9 +87,8 @@ Pruning by B never removes a label of a plan arriving before B. Once the hop tab
 distances, while h keeps the subnetwork's: a leg shorter than its path in the subnetwork flies
 over a rooftop outside it, so every plan using it arrives after B (h may overrate it: such a
 label is only pruned sooner), and a label it dominates has no completion before B either.
-Hence a search bounded by B
-that finds an arrival below B has found the optimum, and one that finds none has proved that
-no plan beats B.
+Hence a search bounded by B that finds an arrival below B has found the optimum, and one that
+finds none has proved that no plan beats B.
 
 Which bounds. First trial bounds just above a floor on the trip (h at the source over the
 largest trial's subnetwork): 8 % and 20 % above it, both on that one subnetwork

@@ -400,7 +400,8 @@ class SkywayApp(App[None]):
         self.pads.run(command)
 
     def set_graph(self, graph: Any) -> None:
-        """Plan on ``graph`` from now on: the planners made for the old network are dropped."""
+        """Plan on ``graph`` from now on: the planner cache drops the old network's planners
+        when the first plan asks for this one's."""
         self.graph = graph
 
     def replan_shown(self) -> None:
