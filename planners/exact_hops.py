@@ -31,7 +31,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from planners.search import NetworkIndex
+from planners.search import NetworkIndex, distance_in
 
 CHUNK = 256  # Dijkstra sources per call (scipy returns a dense row per source)
 SAMPLE = 64  # rows whose reach estimates a table's size before it is built
@@ -52,10 +52,7 @@ class TableReach:
 
     def distance_to(self, j: int) -> float:
         """Network metres to node ``j``, or infinity when out of range."""
-        k = int(np.searchsorted(self.nodes, j))
-        if k < len(self.nodes) and self.nodes[k] == j:
-            return float(self.dist[k])
-        return math.inf
+        return distance_in(self.nodes, self.dist, j)
 
     def path_to(self, j: int) -> list[int]:
         """Node indices of a shortest path origin -> ``j`` (``j`` must be in range).
@@ -167,13 +164,15 @@ class HopTable:
 
     def reach(self, i: int, limit: float) -> TableReach:
         """Rooftop ``i``'s row as a reach table, to rooftops at most ``limit`` metres away."""
-        if self.pairs() is None or self._a is None or self._b is None or self._d is None:
+        got = self.pairs()
+        if got is None:
             msg = "the hop table was too big to build"
             raise ValueError(msg)
+        a, b, d = got
         col = self._low[self._lptr[i]:self._lptr[i + 1]]
         row = slice(self._ptr[i], self._ptr[i + 1])
-        nodes = np.concatenate([self._a.take(col), self._b[row]])
-        dist = np.concatenate([self._d.take(col), self._d[row]])
+        nodes = np.concatenate([a.take(col), b[row]])
+        dist = np.concatenate([d.take(col), d[row]])
         if limit < self.range_m:
             ok = dist <= limit
             nodes, dist = nodes[ok], dist[ok]
@@ -183,24 +182,26 @@ class HopTable:
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """``pairs`` with both rooftops in the bool mask ``use`` and no farther than ``max_m``,
         in the same order; None as ``pairs``."""
-        if self.pairs() is None or self._a is None or self._b is None or self._d is None:
+        got = self.pairs()
+        if got is None:
             return None
+        a, b, d = got
         rows = np.flatnonzero(use)
         lens = self._cnt.take(rows)
         read = int(lens.sum())
         lim = max_m * (1 + 1e-12)
-        if read * GATHER > len(self._d):
+        if read * GATHER > len(d):
             # Most rows: one pass of cheap masks over every pair costs less than gathering
             # those rows (index arithmetic per pair costs about GATHER masks).
             keep = np.repeat(use, self._cnt)
-            keep &= use.take(self._b)
-            keep &= self._d <= lim
+            keep &= use.take(b)
+            keep &= d <= lim
             ok = np.flatnonzero(keep)
-            return self._a.take(ok), self._b.take(ok), self._d.take(ok)
+            return a.take(ok), b.take(ok), d.take(ok)
         starts = self._ptr.take(rows)
         # The concatenated ranges starts[i] .. starts[i] + lens[i].
         at = np.repeat(starts - (np.cumsum(lens) - lens), lens) + np.arange(read)
-        b, d = self._b.take(at), self._d.take(at)
+        b, d = b.take(at), d.take(at)
         ok = np.flatnonzero(use.take(b) & (d <= lim))
         return np.repeat(rows, lens).take(ok), b.take(ok), d.take(ok)
 

@@ -42,6 +42,14 @@ IntArray = npt.NDArray[np.int64]
 INF = math.inf
 
 
+def distance_in(nodes: IntArray, dist: FloatArray, j: int) -> float:
+    """``dist`` at node ``j`` of the sorted ``nodes``, or infinity when ``j`` is not there."""
+    k = int(np.searchsorted(nodes, j))
+    if k < len(nodes) and nodes[k] == j:
+        return float(dist[k])
+    return INF
+
+
 @dataclass(frozen=True, slots=True)
 class Reach:
     """Rooftops reachable from one node within the full-battery range, over the network.
@@ -57,10 +65,7 @@ class Reach:
 
     def distance_to(self, j: int) -> float:
         """Shortest path metres to node ``j``, or infinity when out of range."""
-        k = int(np.searchsorted(self.nodes, j))
-        if k < len(self.nodes) and self.nodes[k] == j:
-            return float(self.dist[k])
-        return INF
+        return distance_in(self.nodes, self.dist, j)
 
     def path_to(self, j: int) -> list[int]:
         """Node indices of the shortest path origin -> ``j`` (``j`` must be reachable)."""

@@ -38,14 +38,12 @@ class PlannerCache:
                 self._made[key] = make_planner(name, graph, profile)
             return self._made[key]
 
-    def prepare(self, graph: Any, name: str) -> bool:
-        """Do back-end ``name``'s once-per-network work on ``graph`` now (off the screen's
-        thread: it may take seconds on a large city); False when it has none."""
+    def prepare(self, graph: Any, name: str) -> None:
+        """Do back-end ``name``'s once-per-network work on ``graph`` now, if it has any (off
+        the screen's thread: it may take seconds on a large city)."""
         planner = self.get(graph, name)
         if isinstance(planner, Prepares):
             planner.prepare()
-            return True
-        return False
 
 
 __all__ = ["PlannerCache"]
