@@ -96,6 +96,10 @@ def radio() -> Iterator[tuple[MavSim, Relay, MavlinkVehicle]]:
     relay._thread.start()
     sim = MavSim(f"udpout:127.0.0.1:{relay.port}", profile=PROFILE, speedup=20.0,
                  ready_after_s=0.5)
+    # No auto-disarm (ArduPilot's DISARM_DELAY 0): at 20x its 10 s on the ground are half a
+    # wall second, less than a loaded machine may take between the arm and the take-off, and
+    # these tests are about lost messages, not about it (test_mavsim covers auto-disarm).
+    sim.params["DISARM_DELAY"] = 0.0
     v = open_vehicle(f"mavlink:udpin:127.0.0.1:{gcs_port}", VehicleOptions(profile=PROFILE))
     assert isinstance(v, MavlinkVehicle)
     with sim:
