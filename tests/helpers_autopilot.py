@@ -71,7 +71,10 @@ class Autopilot:
 
     def _note(self, m: Msg) -> None:
         t = m.get_type()
-        if t == "BAD_DATA" or (t == "HEARTBEAT" and m.get_srcSystem() != 1):
+        # BAD_DATA and UNKNOWN_<id> are bytes that did not parse (SITL's stream can start
+        # mid-frame when a client connects), not messages
+        if t == "BAD_DATA" or t.startswith("UNKNOWN_") or (
+                t == "HEARTBEAT" and m.get_srcSystem() != 1):
             return
         self.last[t] = m
         self.first.setdefault(t, m)

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEEDUP = 5.0
+SPEEDUP = 10.0
 FIRST_INSTANCE = 3
 LAST_INSTANCE = 14
 # ArduPilot's CMAC test field, where SITL starts by default.

@@ -9,6 +9,7 @@ targets in each frame put the copter, the auto-disarm delay, the GCS failsafe.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import pytest
@@ -27,24 +28,36 @@ from tests.helpers_autopilot import (
 )
 
 pytestmark = pytest.mark.sitl
-SPEEDUP = 8.0  # both: SITL's boot (41 vehicle s) takes about 5 s of wall time
+# Both run at the same speedup. The boot and failsafe scenarios measure in windows of wall time
+# (the unasked first moments, the GCS heartbeat gaps), so they keep SITL's boot (41 vehicle s)
+# at about 5 s of wall time; the others, timed by the autopilot's own clock, go twice as fast.
+SPEEDUP = 8.0
+FAST_SPEEDUP = 16.0
 
 
-def _run_both(sitl_url: str, scenario: Callable[[Autopilot], Any]) -> tuple[Any, Any]:
-    """``scenario`` on SITL, then on the simulator booted as long as SITL boots."""
-    ap = Autopilot.connect(sitl_url)
+def _on(url: str, scenario: Callable[[Autopilot], Any]) -> Any:
+    ap = Autopilot.connect(url)
     try:
-        on_sitl = scenario(ap)
+        return scenario(ap)
     finally:
         ap.close()
-    with MavSim("tcpin:127.0.0.1:0", origin=SITL_HOME, speedup=SPEEDUP,
+
+
+def _run_both(sitl_url: str, scenario: Callable[[Autopilot], Any], *,
+              speedup: float = SPEEDUP, together: bool = True) -> tuple[Any, Any]:
+    """``scenario`` on SITL and on the simulator booted as long as SITL boots, each on its own
+    connection: at the same time (in two threads), or one after the other (``together=False``,
+    for the boot scenarios: with the simulator's thread beside it, SITL was once seen to send a
+    SYS_STATUS inside the unasked window under load)."""
+    on_sitl = None if together else _on(sitl_url, scenario)
+    with MavSim("tcpin:127.0.0.1:0", origin=SITL_HOME, speedup=speedup,
                 ready_after_s=SITL_BOOT_S) as sim:
-        ap = Autopilot.connect(sim.url.removeprefix("mavlink:"))
-        try:
-            on_sim = scenario(ap)
-        finally:
-            ap.close()
-    return on_sitl, on_sim
+        sim_url = sim.url.removeprefix("mavlink:")
+        if not together:
+            return on_sitl, _on(sim_url, scenario)
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            on_sim = pool.submit(_on, sim_url, scenario)
+            return _on(sitl_url, scenario), on_sim.result()
 
 
 @pytest.fixture
@@ -53,13 +66,21 @@ def sitl_url(sitl_factory: Any) -> Iterator[str]:
     yield sitl_factory(speedup=SPEEDUP).url
 
 
+@pytest.fixture
+def fast_sitl_url(sitl_factory: Any) -> Iterator[str]:
+    """A fresh SITL at FAST_SPEEDUP: its pymavlink connection string."""
+    yield sitl_factory(speedup=FAST_SPEEDUP).url
+
+
 def test_boot_sequence_matches_sitl(sitl_url: str) -> None:
     """Heartbeats only until asked; an arm in GUIDED before the position estimate refused
     with the same text; the EKF origin and the pre-arm bit before the position estimate, and
     the EKF flags' last two values; zeros in GLOBAL_POSITION_INT before the GPS fix; home and
     origin at the same AMSL altitude."""
-    sitl, sim = _run_both(sitl_url, lambda ap: boot_sequence(ap, timeout_s=60.0))
-    assert sitl.telemetry_before_asking == sim.telemetry_before_asking == []
+    sitl, sim = _run_both(sitl_url, lambda ap: boot_sequence(ap, timeout_s=60.0),
+                          together=False)
+    assert sitl.telemetry_before_asking == [], "sitl"
+    assert sim.telemetry_before_asking == [], "sim"
     assert sitl.early_arm == sim.early_arm == mavlink.MAV_RESULT_FAILED
     assert sitl.early_arm_texts and sim.early_arm_texts
     assert sitl.origin_arm == sim.origin_arm == mavlink.MAV_RESULT_FAILED
@@ -75,7 +96,7 @@ def test_boot_sequence_matches_sitl(sitl_url: str) -> None:
 def test_home_and_origin_requests_match_sitl(sitl_url: str) -> None:
     """Before home exists GET_HOME_POSITION fails and REQUEST_MESSAGE(HOME_POSITION) is
     accepted with nothing sent; once set, home and the origin come to the GCS unasked."""
-    sitl, sim = _run_both(sitl_url, home_requests)
+    sitl, sim = _run_both(sitl_url, home_requests, together=False)
     assert sitl.get_home_early == sim.get_home_early == mavlink.MAV_RESULT_FAILED
     assert sitl.request_home_early == sim.request_home_early == mavlink.MAV_RESULT_ACCEPTED
     assert not sitl.home_sent_early and not sim.home_sent_early
@@ -83,7 +104,7 @@ def test_home_and_origin_requests_match_sitl(sitl_url: str) -> None:
     assert sitl.get_home_late == sim.get_home_late == mavlink.MAV_RESULT_ACCEPTED
 
 
-def test_position_target_frames_match_sitl(sitl_url: str) -> None:
+def test_position_target_frames_match_sitl(fast_sitl_url: str) -> None:
     """Targets in RELATIVE_ALT (above home), GLOBAL_INT (AMSL) and LOCAL_NED (from the EKF
     origin) put both at the same relative altitude and the same NED position."""
 
@@ -91,12 +112,12 @@ def test_position_target_frames_match_sitl(sitl_url: str) -> None:
         wait_ready(ap, 60.0)
         return fly_frames(ap)
 
-    sitl, sim = _run_both(sitl_url, scenario)
+    sitl, sim = _run_both(fast_sitl_url, scenario, speedup=FAST_SPEEDUP)
     for name in ("takeoff", "relative", "amsl", "local_ned"):
         assert sim[name] == pytest.approx(sitl[name], abs=1.0), name
 
 
-def test_auto_disarm_matches_sitl(sitl_url: str) -> None:
+def test_auto_disarm_matches_sitl(fast_sitl_url: str) -> None:
     """Armed on the ground without a take-off: both disarm after DISARM_DELAY (10 vehicle
     seconds) and say so."""
 
@@ -104,7 +125,8 @@ def test_auto_disarm_matches_sitl(sitl_url: str) -> None:
         wait_ready(ap, 60.0)
         return auto_disarm(ap)
 
-    (sitl_s, sitl_texts), (sim_s, sim_texts) = _run_both(sitl_url, scenario)
+    (sitl_s, sitl_texts), (sim_s, sim_texts) = _run_both(fast_sitl_url, scenario,
+                                                         speedup=FAST_SPEEDUP)
     assert sim_s == pytest.approx(sitl_s, abs=2.0)
     assert "Disarming motors" in sitl_texts and "Disarming motors" in sim_texts
 
