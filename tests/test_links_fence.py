@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -17,6 +16,7 @@ from links.frames import FenceZone
 from links.mavlink import MavlinkVehicle
 from links.mavsim import MavSim
 from planners.energy import PROFILES
+from tests.helpers_net import free_port
 
 PROFILE = PROFILES["flycart-30"]  # 29 min of flight: no battery failsafe in these tests
 SQUARE = ((100.0, -50.0), (200.0, -50.0), (200.0, 50.0), (100.0, 50.0))
@@ -90,9 +90,7 @@ def test_zone_validation_names_the_problem() -> None:
 
 
 def test_bands_and_zones_round_trip_over_the_fence_protocol() -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = int(s.getsockname()[1])
+    port = free_port()
     circle = FenceZone(centre=(-80.0, 40.0), radius_m=25.0, floor=5.0, ceiling=30.0)
     keep_in = FenceZone(centre=(0.0, 0.0), radius_m=900.0, inclusion=True)
 

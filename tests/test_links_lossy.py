@@ -22,6 +22,7 @@ from links import LandedState, VehicleOptions, open_vehicle
 from links.mavlink import MavlinkVehicle, MissionItem
 from links.mavsim import MavSim
 from planners.energy import PROFILES
+from tests.helpers_net import free_port
 
 PROFILE = PROFILES["flycart-30"]
 UP, DOWN = "gcs->vehicle", "vehicle->gcs"
@@ -89,9 +90,7 @@ class Relay:
 
 @pytest.fixture
 def radio() -> Iterator[tuple[MavSim, Relay, MavlinkVehicle]]:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        gcs_port = int(s.getsockname()[1])
+    gcs_port = free_port()
     relay = Relay(gcs_port)
     relay._thread.start()
     sim = MavSim(f"udpout:127.0.0.1:{relay.port}", profile=PROFILE, speedup=20.0,

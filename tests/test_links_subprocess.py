@@ -22,15 +22,10 @@ from links import LinkLost, VehicleOptions, open_vehicle
 from links.mavlink import MavlinkVehicle
 from maps.load import load_map
 from planners.energy import PROFILES
+from tests.helpers_net import free_port
 
 PROFILE = PROFILES["cbd-demo"]
 START_TIMEOUT_S = 30.0  # a cold Python start on a loaded 2-core CI machine can take seconds
-
-
-def free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def spawn(listen: str) -> tuple[subprocess.Popen[str], str]:

@@ -5,7 +5,6 @@ and hold once they stop coming for GUID_TIMEOUT (wall) seconds."""
 from __future__ import annotations
 
 import math
-import socket
 import time
 
 from pymavlink import mavutil
@@ -14,6 +13,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from links import LandedState
 from links.mavsim import MavSim
 from planners.energy import PROFILES
+from tests.helpers_net import free_port
 
 PROFILE = PROFILES["flycart-30"]
 VEL_ONLY = (
@@ -46,9 +46,7 @@ def ack(conn: mavutil.mavfile, cmd: int, *params: float) -> int:
 
 
 def test_velocity_targets_fly_and_lapse_into_a_hold() -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = int(s.getsockname()[1])
+    port = free_port()
     with MavSim(f"udpout:127.0.0.1:{port}", profile=PROFILE, speedup=20.0,
                 ready_after_s=0.2) as sim:
         conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)

@@ -27,16 +27,11 @@ from links import (
 from links.mavlink import MavlinkVehicle, MissionItem
 from links.mavsim import MavSim
 from planners.energy import PROFILES, drain_rate
+from tests.helpers_net import free_port
 
 PROFILE = PROFILES["cbd-demo"]
 PAD = PadSpec(x=120.0, y=-40.0, z=25.0, radius_m=3.0, name="roof")
 SPEEDUP = 20.0
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def endpoints(transport: str) -> tuple[str, str]:

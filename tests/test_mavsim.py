@@ -32,15 +32,10 @@ from tests.helpers_autopilot import (
     home_requests,
     wait_ready,
 )
+from tests.helpers_net import free_port
 
 PROFILE = PROFILES["cbd-demo"]
 SPEEDUP = 20.0
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def wait_for(pred: object, timeout: float, what: str) -> None:

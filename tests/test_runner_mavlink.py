@@ -36,6 +36,7 @@ from planners.energy import DroneProfile
 from planners.plan import Plan, Request
 from planners.registry import default_planner, make_planner
 from tests.helpers_flights import sydney_network, two_stop_request
+from tests.helpers_net import free_port
 
 # MAVLink telemetry is paced by the wall clock (as a GCS sees it) while the vehicle's clock
 # runs SPEEDUP times faster, so each SoC sample is up to 1/rate * SPEEDUP simulated seconds
@@ -191,14 +192,6 @@ def test_a_headwind_over_mavlink_replans_and_diverts_never_below_reserve(
     assert "replanned" in kinds and kinds[-1] in ("delivered", "aborted")
 
 
-def _free_udp_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def test_a_short_outage_is_ridden_out(sydney: tuple[Any, DroneProfile]) -> None:
     """The simulator goes silent for 3 s mid-leg and comes back: LinkLost, LinkRestored,
     the leg resumes and the parcel is delivered. 3 s: longer than the runner's ``link_loss_s``
@@ -212,7 +205,7 @@ def test_a_short_outage_is_ridden_out(sydney: tuple[Any, DroneProfile]) -> None:
                         planning_profile(profile, RunnerOptions().reserve_margin)).plan(req)
     assert isinstance(plan, Plan) and plan.path == (src, dst)
     opts = vehicle_options(graph, profile, src, speedup=SPEEDUP)
-    sim = MavSim(f"udpin:127.0.0.1:{_free_udp_port()}", profile=profile, pads=opts.pads,
+    sim = MavSim(f"udpin:127.0.0.1:{free_port()}", profile=profile, pads=opts.pads,
                  origin=opts.origin, start=opts.start, speedup=SPEEDUP, ready_after_s=1.0)
     sim.start()
     outage: dict[str, float] = {}
