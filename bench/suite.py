@@ -1,12 +1,13 @@
 """The test suite's wall time: the README's pytest command, run as CI runs it.
 
 Runs ``python -m pytest -q -n WORKERS --dist loadgroup --durations=0`` in this checkout
+(``--select "not slow"``: without the tests over real sockets or child processes)
 ``--runs`` times, with ``--load`` CPU-bound processes beside it (CI's "another build running
 beside it"), and prints per run the wall time, the result line and the summed test time; then
 the files whose tests took longest in total, summed over the runs. The SITL tests run when
 ``../shared/sitl`` (or ``$SKYWAY_SITL_DIR``) holds ArduCopter SITL.
 
-Run: ``.venv/bin/python bench/suite.py [--runs N] [--load K] [--workers N] [--top N]``
+Run: ``.venv/bin/python bench/suite.py [--runs N] [--load K] [--workers N] [--select EXPR]``
 (each run takes a few minutes).
 """
 
@@ -31,10 +32,10 @@ def _burn() -> None:
         pass
 
 
-def run_once(workers: int) -> tuple[float, str, dict[str, float]]:
+def run_once(workers: int, select: str | None) -> tuple[float, str, dict[str, float]]:
     """One run: (wall seconds, pytest's result line, summed seconds per test file)."""
     cmd = [sys.executable, "-m", "pytest", "-q", "-n", str(workers), "--dist", "loadgroup",
-           "--durations=0", "-p", "no:cacheprovider"]
+           "--durations=0", "-p", "no:cacheprovider", *(["-m", select] if select else [])]
     t0 = time.monotonic()
     out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=False).stdout
     wall = time.monotonic() - t0
@@ -53,6 +54,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=1)
     ap.add_argument("--load", type=int, default=0, help="CPU-bound processes beside the suite")
     ap.add_argument("--workers", type=int, default=5, help="pytest-xdist workers (README's: 5)")
+    ap.add_argument("--select", help='a pytest -m expression, e.g. "not slow"')
     ap.add_argument("--top", type=int, default=12, help="files to list")
     args = ap.parse_args()
     burners = [multiprocessing.Process(target=_burn, daemon=True) for _ in range(args.load)]
@@ -61,7 +63,7 @@ def main() -> None:
     totals: dict[str, float] = collections.defaultdict(float)
     try:
         for i in range(args.runs):
-            wall, result, per_file = run_once(args.workers)
+            wall, result, per_file = run_once(args.workers, args.select)
             for k, v in per_file.items():
                 totals[k] += v
             print(f"run {i + 1}: {wall:6.1f} s wall, {result}, summed test time "

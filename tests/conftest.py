@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import socket
+import subprocess
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
@@ -10,6 +12,39 @@ from hypothesis import settings
 
 settings.register_profile("skyway", derandomize=True, deadline=None, print_blob=True)
 settings.load_profile("skyway")
+
+# What the running test did that puts it on the wall clock: an internet socket (a loopback
+# link to a simulator, SITL, djitellopy), a child process. Such a test must be marked ``slow``,
+# so that ``-m "not slow"`` is the suite without them (checked by _wall_clock_marked).
+_wall_clock: list[str] = []
+_socket_init = socket.socket.__init__
+_popen_init = subprocess.Popen.__init__
+
+
+def _noting_socket_init(self: socket.socket, family: Any = -1, *args: Any, **kw: Any) -> None:
+    _socket_init(self, family, *args, **kw)
+    if self.family in (socket.AF_INET, socket.AF_INET6):
+        _wall_clock.append("opened an internet socket")
+
+
+def _noting_popen_init(self: subprocess.Popen[Any], *args: Any, **kw: Any) -> None:
+    _wall_clock.append("started a child process")
+    _popen_init(self, *args, **kw)
+
+
+socket.socket.__init__ = _noting_socket_init  # type: ignore[method-assign]
+subprocess.Popen.__init__ = _noting_popen_init  # type: ignore[method-assign]
+
+
+@pytest.fixture(autouse=True)
+def _wall_clock_marked(request: pytest.FixtureRequest) -> Iterator[None]:
+    """A test that talks over a real socket or to a child process runs on the wall clock: it
+    fails unless it is marked ``slow``."""
+    _wall_clock.clear()
+    yield
+    if _wall_clock and request.node.get_closest_marker("slow") is None:
+        pytest.fail(f"{request.node.nodeid} {_wall_clock[0]} (wall clock) but is not marked "
+                    "slow: add @pytest.mark.slow (or a module-level pytestmark)", pytrace=False)
 
 
 @pytest.fixture(scope="session")

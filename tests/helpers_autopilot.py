@@ -71,8 +71,8 @@ class Autopilot:
 
     def _note(self, m: Msg) -> None:
         t = m.get_type()
-        # BAD_DATA and UNKNOWN_<id> are bytes that did not parse (SITL's stream can start
-        # mid-frame when a client connects), not messages
+        # BAD_DATA and UNKNOWN_<id> are bytes that did not parse, not messages (both have been
+        # seen first on SITL's TCP stream)
         if t == "BAD_DATA" or t.startswith("UNKNOWN_") or (
                 t == "HEARTBEAT" and m.get_srcSystem() != 1):
             return

@@ -75,6 +75,7 @@ def test_the_sim_controls_set_the_drain_the_vehicle_flies_with() -> None:
     assert windy == pytest.approx(1.5 * drain_rate(PROFILE, 5.0), rel=1e-3)
 
 
+@pytest.mark.slow
 def test_a_mavlink_link_to_the_loopback_simulator_has_a_fence_missions_and_sim_controls() -> None:
     """The capabilities a ``MavlinkVehicle`` reports each reach our simulator: the mission and
     the fence go up and come back, the SIM_* knobs arrive as PARAM_SETs; it navigates by no
@@ -113,6 +114,7 @@ def test_a_mavlink_link_to_the_loopback_simulator_has_a_fence_missions_and_sim_c
 
 
 @pytest.mark.xdist_group("tello")  # djitellopy binds UDP 8889/8890 process-wide
+@pytest.mark.slow
 def test_a_tello_link_navigates_by_mission_pads_and_has_no_fence_missions_or_sim() -> None:
     """The map's mission pads, given through ``vehicle.mission_pads``, place the Tello where
     the pad it stands on is (its start option says elsewhere)."""
@@ -153,6 +155,7 @@ def _one_leg(graph: Any, profile: DroneProfile) -> tuple[Request, Plan]:
 
 
 @pytest.mark.parametrize("with_fence", [True, False], ids=["fence", "no-fence"])
+@pytest.mark.slow
 def test_a_vehicle_without_a_geofence_is_flown_without_one(
     sydney_net: tuple[Any, DroneProfile], with_fence: bool,
 ) -> None:

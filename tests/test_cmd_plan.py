@@ -112,6 +112,7 @@ def test_batch_bad_line_names_its_number(tmp_path: Path, capsys: pytest.CaptureF
     assert code == 2 and f"{path}:1" in err and "'soc'" in err
 
 
+@pytest.mark.slow
 def test_console_script_end_to_end() -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "gcs", "plan", "--from", A, "--to", B, "--json"],

@@ -278,6 +278,7 @@ def test_missing_orders_file_and_bad_slots_exit_2(
     assert "pad.slots" in err and raw["features"][0]["properties"]["id"] in err
 
 
+@pytest.mark.slow
 def test_orders_from_stdin_toml_fleet(tmp_path: Path) -> None:
     """A real process reading its orders from standard input."""
     fpath = tmp_path / "fleet.toml"

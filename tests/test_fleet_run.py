@@ -250,6 +250,7 @@ def test_a_headwind_makes_a_late_and_b_replans(graph: Any, coordinate: bool) -> 
 
 
 @pytest.mark.parametrize("second", ["mavlink", "sim"])
+@pytest.mark.slow
 def test_loopback_mavlink_simulators_fly_a_fleet(graph: Any, second: str) -> None:
     """Two drones on the loopback MAVLink simulator (real UDP on 127.0.0.1, pymavlink), or
     one and a ``sim`` drone, in real time at 10x: both orders delivered, no pad conflict as
@@ -298,6 +299,7 @@ def test_loopback_mavlink_simulators_fly_a_fleet(graph: Any, second: str) -> Non
 
 
 @pytest.mark.xdist_group("tello")
+@pytest.mark.slow
 def test_a_tello_emulator_and_a_sim_drone_fly_one_fleet_on_the_test_bed() -> None:
     """The real djitellopy against the Tello SDK emulator over loopback UDP, and a ``sim``
     drone, in one fleet at 20x on the test bed: both delivered, no pad conflict as flown."""

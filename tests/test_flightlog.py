@@ -56,6 +56,7 @@ def test_a_torn_last_line_is_skipped_but_a_bad_middle_line_is_named(tmp_path: Pa
         find_log("zz", directory=tmp_path)
 
 
+@pytest.mark.slow
 def test_kill_9_leaves_every_written_record(tmp_path: Path) -> None:
     """A writer killed with SIGKILL mid-stream: every record it reported written is readable."""
     script = textwrap.dedent(f"""

@@ -89,6 +89,7 @@ def test_zone_validation_names_the_problem() -> None:
         FenceZone(SQUARE, floor=30.0, ceiling=20.0)
 
 
+@pytest.mark.slow
 def test_bands_and_zones_round_trip_over_the_fence_protocol() -> None:
     port = free_port()
     circle = FenceZone(centre=(-80.0, 40.0), radius_m=25.0, floor=5.0, ceiling=30.0)

@@ -24,6 +24,8 @@ from links.mavsim import MavSim
 from planners.energy import PROFILES
 from tests.helpers_net import free_port
 
+pytestmark = pytest.mark.slow  # real sockets on the wall clock
+
 PROFILE = PROFILES["flycart-30"]
 UP, DOWN = "gcs->vehicle", "vehicle->gcs"
 

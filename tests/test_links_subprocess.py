@@ -24,6 +24,8 @@ from maps.load import load_map
 from planners.energy import PROFILES
 from tests.helpers_net import free_port
 
+pytestmark = pytest.mark.slow  # real sockets on the wall clock
+
 PROFILE = PROFILES["cbd-demo"]
 START_TIMEOUT_S = 30.0  # a cold Python start on a loaded 2-core CI machine can take seconds
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import time
 
+import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -14,6 +15,8 @@ from links import LandedState
 from links.mavsim import MavSim
 from planners.energy import PROFILES
 from tests.helpers_net import free_port
+
+pytestmark = pytest.mark.slow  # real sockets on the wall clock
 
 PROFILE = PROFILES["flycart-30"]
 VEL_ONLY = (

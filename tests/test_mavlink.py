@@ -58,6 +58,7 @@ def backend(url: str, **kw: object) -> MavlinkVehicle:
 
 
 @pytest.mark.parametrize("transport", ["udp", "tcp"])
+@pytest.mark.slow
 def test_delivery_pattern(transport: str) -> None:
     listen, url = endpoints(transport)
 
@@ -128,6 +129,7 @@ def test_delivery_pattern(transport: str) -> None:
     asyncio.run(fly())
 
 
+@pytest.mark.slow
 def test_mission_and_fence_round_trip(sim_udp: tuple[MavSim, str]) -> None:
     sim, url = sim_udp
     items = [
@@ -177,6 +179,7 @@ def test_mission_and_fence_round_trip(sim_udp: tuple[MavSim, str]) -> None:
     asyncio.run(go())
 
 
+@pytest.mark.slow
 def test_radio_dropout_mid_flight_and_reconnect() -> None:
     """The simulator stops mid-air with its state kept (a radio dropout, as the GCS sees it) and
     resumes on the same endpoint: the backend notices after its heartbeat timeout (1 s here, to
@@ -219,6 +222,7 @@ def test_radio_dropout_mid_flight_and_reconnect() -> None:
     asyncio.run(go())
 
 
+@pytest.mark.slow
 def test_signing_rejects_unsigned_and_accepts_signed(tmp_path: Path) -> None:
     key_file = tmp_path / "key"
     key_file.write_text("correct horse battery staple\n")
@@ -255,6 +259,7 @@ def test_signing_rejects_unsigned_and_accepts_signed(tmp_path: Path) -> None:
     asyncio.run(go())
 
 
+@pytest.mark.slow
 def test_require_signing_refuses_an_unsigned_vehicle(
     sim_udp: tuple[MavSim, str], tmp_path: Path
 ) -> None:
@@ -274,6 +279,7 @@ def test_require_signing_refuses_an_unsigned_vehicle(
     asyncio.run(go())
 
 
+@pytest.mark.slow
 def test_commands_denied_with_mav_result(sim_udp: tuple[MavSim, str]) -> None:
     sim, url = sim_udp
 
@@ -310,6 +316,7 @@ def test_commands_denied_with_mav_result(sim_udp: tuple[MavSim, str]) -> None:
     asyncio.run(go())
 
 
+@pytest.mark.slow
 def test_stream_fallback_when_set_message_interval_is_refused() -> None:
     listen, url = endpoints("udp")
     sim = MavSim(listen, profile=PROFILE, speedup=SPEEDUP, ready_after_s=0.5, legacy_streams=True)
@@ -330,6 +337,7 @@ def test_stream_fallback_when_set_message_interval_is_refused() -> None:
     asyncio.run(go())
 
 
+@pytest.mark.slow
 def test_stream_fallback_when_set_message_interval_is_ignored() -> None:
     listen, url = endpoints("udp")
     sim = MavSim(
@@ -349,6 +357,7 @@ def test_stream_fallback_when_set_message_interval_is_ignored() -> None:
     asyncio.run(go())
 
 
+@pytest.mark.slow
 def test_tlog_records_both_directions(sim_udp: tuple[MavSim, str], tmp_path: Path) -> None:
     _, url = sim_udp
     tlog = tmp_path / "flight.tlog"
@@ -396,6 +405,7 @@ def test_backend_reader_survives_fuzz() -> None:
     assert t is not None and t.alt == pytest.approx(5.0)
 
 
+@pytest.mark.slow
 def test_change_speed_hold_and_return_home(sim_udp: tuple[MavSim, str]) -> None:
     sim, url = sim_udp
 

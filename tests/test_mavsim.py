@@ -84,6 +84,7 @@ def command(conn: mavutil.mavfile, cmd: int, *params: float) -> int:
     raise AssertionError(f"no ack for {cmd}")
 
 
+@pytest.mark.slow
 def test_mavproxy_flies_the_simulator(sim: MavSim, tmp_path: Path) -> None:
     """A third-party GCS (MAVProxy's command line) connects, arms, takes off, goes, lands."""
     pytest.importorskip("MAVProxy", reason="MAVProxy: pip install --no-deps MAVProxy")
@@ -129,6 +130,7 @@ def test_mavproxy_flies_the_simulator(sim: MavSim, tmp_path: Path) -> None:
     assert "Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED" in out
 
 
+@pytest.mark.slow
 def test_arming_refused_until_ready_and_below_reserve() -> None:
     """As on SITL: an arm in GUIDED before the position estimate fails with ArduPilot's text;
     one below the battery reserve fails too; then it arms."""
@@ -169,6 +171,7 @@ def test_arming_refused_until_ready_and_below_reserve() -> None:
             conn.close()
 
 
+@pytest.mark.slow
 def test_auto_mission_executes(sim: MavSim) -> None:
     url = f"mavlink:udpin:127.0.0.1:{sim.port}"
     reached: list[int] = []
@@ -205,6 +208,7 @@ def test_auto_mission_executes(sim: MavSim) -> None:
     assert reached == [4]
 
 
+@pytest.mark.slow
 def test_fence_refuses_targets_inside_and_brakes(sim: MavSim, gcs: mavutil.mavfile) -> None:
     sim.copter.set_fence([[(100.0, -50.0), (200.0, -50.0), (200.0, 50.0), (100.0, 50.0)]])
     assert command(gcs, mavlink.MAV_CMD_DO_SET_MODE, 1, 4) == 0
@@ -227,6 +231,7 @@ def test_fence_refuses_targets_inside_and_brakes(sim: MavSim, gcs: mavutil.mavfi
 
 
 @pytest.mark.parametrize(("enable", "mode"), [(1, "RTL"), (5, "LAND")])
+@pytest.mark.slow
 def test_gcs_heartbeat_loss_triggers_the_failsafe(enable: int, mode: str) -> None:
     """FS_GCS_ENABLE (1: RTL, 5: LAND) after FS_GCS_TIMEOUT vehicle seconds without a GCS
     heartbeat, with ArduPilot's STATUSTEXT; off by default, as on SITL."""
@@ -267,6 +272,7 @@ def test_gcs_heartbeat_loss_triggers_the_failsafe(enable: int, mode: str) -> Non
             conn.close()
 
 
+@pytest.mark.slow
 def test_battery_failsafe_with_drain_param(sim: MavSim, gcs: mavutil.mavfile) -> None:
     gcs.mav.param_set_send(1, 1, b"SIM_DRAIN_FACTOR", 30.0, mavlink.MAV_PARAM_TYPE_REAL32)
     pv = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=2)
@@ -286,6 +292,7 @@ def test_battery_failsafe_with_drain_param(sim: MavSim, gcs: mavutil.mavfile) ->
     assert {"SIM_DRAIN_FACTOR", "SYSID_THISMAV", "FS_GCS_ENABLE"} <= names
 
 
+@pytest.mark.slow
 def test_simulator_survives_fuzz(sim: MavSim, gcs: mavutil.mavfile) -> None:
     rng = random.Random(7)
     codec = mavlink.MAVLink(None, srcSystem=255, srcComponent=0)
@@ -314,6 +321,7 @@ def test_simulator_survives_fuzz(sim: MavSim, gcs: mavutil.mavfile) -> None:
     assert command(gcs, mavlink.MAV_CMD_DO_SET_MODE, 1, 5) == mavlink.MAV_RESULT_ACCEPTED
 
 
+@pytest.mark.slow
 def test_cli_prints_url_first_and_serves() -> None:
     # Port 0: the simulator binds a port of its own and its first line must name it (a port
     # picked here could be taken by a parallel test before the simulator binds it).
@@ -365,6 +373,7 @@ def test_cli_bad_input_exits_2(
     assert err.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_goto_into_fence_via_backend_raises(sim: MavSim) -> None:
     sim.copter.set_fence([[(40.0, -20.0), (80.0, -20.0), (80.0, 20.0), (40.0, 20.0)]])
 
@@ -391,6 +400,7 @@ def _autopilot(sim: MavSim) -> Autopilot:
     return Autopilot.connect(sim.url.removeprefix("mavlink:"))
 
 
+@pytest.mark.slow
 def test_boot_sequence_is_sitls() -> None:
     """Heartbeats only until asked; an early arm refused with ArduPilot's text; the EKF origin
     and the pre-arm bit (in STABILIZE) before the position estimate; EKF flags none ->
@@ -417,6 +427,7 @@ def test_boot_sequence_is_sitls() -> None:
     assert [texts.index(t) for t in order] == sorted(texts.index(t) for t in order)
 
 
+@pytest.mark.slow
 def test_frames_of_position_targets_are_sitls() -> None:
     """RELATIVE_ALT targets above home, GLOBAL_INT in AMSL, LOCAL_NED from the EKF origin
     (where it booted, here 25 m east of the map origin, on a home 584 m AMSL)."""
@@ -439,6 +450,7 @@ def test_frames_of_position_targets_are_sitls() -> None:
     assert (s.x, s.y) == pytest.approx((25.0, 10.0), abs=1.0)  # NED is from the boot point
 
 
+@pytest.mark.slow
 def test_set_gps_global_origin_is_ignored_once_set_and_terrain_frame_is_amsl() -> None:
     with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=SPEEDUP, ready_after_s=1.0) as sim:
         ap = _autopilot(sim)
@@ -465,6 +477,7 @@ def test_set_gps_global_origin_is_ignored_once_set_and_terrain_frame_is_amsl() -
             ap.close()
 
 
+@pytest.mark.slow
 def test_auto_disarm_after_disarm_delay_on_the_ground() -> None:
     with MavSim("tcpin:127.0.0.1:0", profile=PROFILE, speedup=SPEEDUP, ready_after_s=1.0) as sim:
         ap = _autopilot(sim)
@@ -492,6 +505,7 @@ def test_speedup_above_the_limit_is_refused() -> None:
         MavSim("udpin:127.0.0.1:0", speedup=MAX_SPEEDUP * 1.5)
 
 
+@pytest.mark.slow
 def test_tcp_boot_waits_for_the_first_client_and_zero_boot_is_ready_at_once() -> None:
     """As SITL: over TCP the boot starts when the first client connects. ``ready_after_s=0``
     (the fast mode) has the position estimate, home and origin from the first moment."""
@@ -531,6 +545,7 @@ def _upload_mission(ap: Autopilot, items: list[tuple[int, int, float, float, flo
     raise AssertionError("mission upload timed out")
 
 
+@pytest.mark.slow
 def test_auto_mission_items_in_amsl_and_relative_frames() -> None:
     """Mission items in MAV_FRAME_GLOBAL_INT are AMSL and in GLOBAL_RELATIVE_ALT_INT above
     home (584 m AMSL here), as SITL reads them."""
@@ -570,6 +585,7 @@ def test_auto_mission_items_in_amsl_and_relative_frames() -> None:
             ap.close()
 
 
+@pytest.mark.slow
 def test_home_and_origin_before_and_after_they_exist() -> None:
     """As SITL: GET_HOME_POSITION fails and REQUEST_MESSAGE sends nothing before home is set;
     then HOME_POSITION and GPS_GLOBAL_ORIGIN come unasked."""
@@ -585,6 +601,7 @@ def test_home_and_origin_before_and_after_they_exist() -> None:
     assert rec.get_home_late == mavlink.MAV_RESULT_ACCEPTED
 
 
+@pytest.mark.slow
 def test_loiter_without_rc_sinks_and_lands_brake_holds() -> None:
     """As on SITL, where no RC means a low throttle: LOITER descends and lands (and the
     auto-disarm follows); BRAKE holds its height."""

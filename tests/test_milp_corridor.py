@@ -117,6 +117,7 @@ print(len(out), hashlib.sha256("".join(out).encode()).hexdigest())
 """
 
 
+@pytest.mark.slow
 def test_corridor_arcs_do_not_depend_on_string_hashing() -> None:
     # The MILP's rows follow the corridor's arcs; a networkx subgraph view iterates a set of
     # names, whose order changes with PYTHONHASHSEED, and so did the MILP's plans.

@@ -38,6 +38,8 @@ from planners.registry import default_planner, make_planner
 from tests.helpers_flights import sydney_network, two_stop_request
 from tests.helpers_net import free_port
 
+pytestmark = pytest.mark.slow  # real sockets on the wall clock
+
 # MAVLink telemetry is paced by the wall clock (as a GCS sees it) while the vehicle's clock
 # runs SPEEDUP times faster, so each SoC sample is up to 1/rate * SPEEDUP simulated seconds
 # old; 20x keeps that within ~2 s of flight (~0.02 SoC).

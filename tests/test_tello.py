@@ -122,6 +122,7 @@ def test_check_sdk_refuses_out_of_range() -> None:
 # ----------------------------------------------------------------------- the full delivery
 
 
+@pytest.mark.slow
 def test_delivery_on_testbed_pads_with_real_djitellopy() -> None:
     """Take off at pad 1 (A), land on pads 3 (C) and 8 (H) on the way, land at pad 5 (E)."""
     city = load_map("testbed")
@@ -181,6 +182,7 @@ def test_delivery_on_testbed_pads_with_real_djitellopy() -> None:
         assert socs == sorted(socs, reverse=True)
 
 
+@pytest.mark.slow
 def test_drift_makes_the_backend_recentre_on_arrival() -> None:
     """A drifting Tello overshoots; over a target pad the backend corrects with ``go 0 0 z mN``."""
     pads = [(1, 0.0, 0.0, 20.0), (2, 300.0, 0.0, 20.0)]
@@ -196,6 +198,7 @@ def test_drift_makes_the_backend_recentre_on_arrival() -> None:
         assert emu.flying
 
 
+@pytest.mark.slow
 def test_long_leg_is_split_in_rotate_and_go_modes() -> None:
     pads = [(1, 0.0, 0.0, 20.0), (4, 0.0, 1234.0, 20.0)]
     for mode in ("rotate", "go"):
@@ -225,6 +228,7 @@ def test_long_leg_is_split_in_rotate_and_go_modes() -> None:
 # --------------------------------------------------------------------- errors and faults
 
 
+@pytest.mark.slow
 def test_error_replies_raise_typed_errors_without_hanging() -> None:
     pads = [(1, 0.0, 0.0, 20.0), (2, 300.0, 0.0, 20.0)]
     for reply in ("error", "out of range", "error Motor Stop"):
@@ -247,6 +251,7 @@ def test_error_replies_raise_typed_errors_without_hanging() -> None:
             assert emu.executed_moves("forward") == []
 
 
+@pytest.mark.slow
 def test_a_busy_tello_is_asked_again_once_idle_and_the_move_runs_once() -> None:
     """``error Not Joystick``: the Tello was busy and did not run the command; the backend
     waits until the drone is idle and sends it again (a load-delayed reply had let an earlier
@@ -270,6 +275,7 @@ def test_a_busy_tello_is_asked_again_once_idle_and_the_move_runs_once() -> None:
         assert math.hypot(emu.x - 300.0, emu.y) <= 2.0 and not emu.flying
 
 
+@pytest.mark.slow
 def test_a_tello_that_stays_busy_is_refused_after_a_bounded_number_of_tries() -> None:
     from links.tello_link import BUSY_RETRIES
 
@@ -293,6 +299,7 @@ def test_a_tello_that_stays_busy_is_refused_after_a_bounded_number_of_tries() ->
         assert emu.executed_moves("forward") == [] and emu.flying
 
 
+@pytest.mark.slow
 def test_lost_reply_is_resolved_on_the_pad_in_view_without_a_second_move() -> None:
     pads = [(1, 0.0, 0.0, 20.0), (2, 300.0, 0.0, 20.0)]
     with flight(pads, speedup=5.0) as (emu, v):
@@ -310,6 +317,7 @@ def test_lost_reply_is_resolved_on_the_pad_in_view_without_a_second_move() -> No
         assert math.hypot(emu.x - 300.0, emu.y) <= 2.0 and not emu.flying
 
 
+@pytest.mark.slow
 def test_lost_takeoff_reply_is_judged_on_the_height() -> None:
     pads = [(1, 0.0, 0.0, 20.0)]
     with flight(pads, speedup=5.0) as (emu, v):
@@ -324,6 +332,7 @@ def test_lost_takeoff_reply_is_judged_on_the_height() -> None:
         assert v.telemetry is not None and v.telemetry.landed is LandedState.IN_AIR
 
 
+@pytest.mark.slow
 def test_lost_reply_that_the_state_cannot_judge_raises_and_is_not_resent() -> None:
     pads = [(1, 0.0, 0.0, 20.0)]
     with flight(pads, speedup=5.0) as (emu, v):
@@ -343,6 +352,7 @@ def test_lost_reply_that_the_state_cannot_judge_raises_and_is_not_resent() -> No
         assert [r.text for r in emu.log].count("forward 300") == 1
 
 
+@pytest.mark.slow
 def test_late_reply_is_not_taken_for_the_next_command() -> None:
     pads = [(1, 0.0, 0.0, 20.0), (2, 300.0, 0.0, 20.0)]
     with flight(pads, speedup=5.0) as (emu, v):
@@ -361,6 +371,7 @@ def test_late_reply_is_not_taken_for_the_next_command() -> None:
         assert any("late reply" in e for e in v.events)
 
 
+@pytest.mark.slow
 def test_a_late_read_reply_is_not_taken_for_a_move() -> None:
     """A keepalive ``battery?`` answered late lands in the middle of a move: it is not its reply."""
     pads = [(1, 0.0, 0.0, 20.0)]
@@ -378,6 +389,7 @@ def test_a_late_read_reply_is_not_taken_for_a_move() -> None:
         assert emu.y == pytest.approx(500.0, abs=0.5) and emu.flying
 
 
+@pytest.mark.slow
 def test_command_lost_on_the_way_is_sent_again_once() -> None:
     """A turn that never arrived (yaw unchanged) is safe to re-send: it runs exactly once."""
     pads = [(1, 0.0, 0.0, 20.0), (2, 300.0, 0.0, 20.0)]
@@ -394,6 +406,7 @@ def test_command_lost_on_the_way_is_sent_again_once() -> None:
         assert math.hypot(emu.x - 300.0, emu.y) <= 2.0
 
 
+@pytest.mark.slow
 def test_low_battery_auto_land_is_reported() -> None:
     pads = [(1, 0.0, 0.0, 20.0)]
     # Half a metre into the 10 s leg the pack sags to just above the auto-land level, which
@@ -437,6 +450,7 @@ def test_low_battery_auto_land_is_reported() -> None:
         assert tel.z == pytest.approx(0.0, abs=0.05)  # on the floor, off the pad's roof
 
 
+@pytest.mark.slow
 def test_keepalive_stops_the_idle_auto_land() -> None:
     pads = [(1, 0.0, 0.0, 20.0)]
     for keepalive_s, stays_up in ((5.0, True), (1e6, False)):
@@ -457,6 +471,7 @@ def test_keepalive_stops_the_idle_auto_land() -> None:
             assert emu.events == ([] if stays_up else ["auto-land (idle)"])
 
 
+@pytest.mark.slow
 def test_land_on_a_tello_already_down_is_done_not_refused() -> None:
     """``land`` on a Tello that came down on its own (its idle auto-land) is done, not an
     error; refused in the air (``error Motor Stop`` with the drone still up), it raises."""
@@ -488,6 +503,7 @@ def test_land_on_a_tello_already_down_is_done_not_refused() -> None:
         assert len(caught) == 1 and caught[0].result == "error Motor Stop" and emu.flying
 
 
+@pytest.mark.slow
 def test_hold_interrupts_a_move() -> None:
     pads = [(1, 0.0, 0.0, 20.0)]
     with flight(pads) as (emu, v):
@@ -509,6 +525,7 @@ def test_hold_interrupts_a_move() -> None:
         assert 0.0 < emu.y < 500.0 and emu.flying
 
 
+@pytest.mark.slow
 def test_emergency_stops_the_motors_and_the_backend_knows() -> None:
     pads = [(1, 0.0, 0.0, 20.0)]
     with flight(pads) as (emu, v):
@@ -528,6 +545,7 @@ def test_emergency_stops_the_motors_and_the_backend_knows() -> None:
         assert emu.events == ["emergency"] and controls(emu)[-1] == "emergency"
 
 
+@pytest.mark.slow
 def test_scale_maps_metres_to_test_bed_centimetres() -> None:
     """At 50 cm per map metre the 3 m between two test-bed pads is 6 map metres."""
     pads = [(1, 0.0, 0.0, 20.0), (2, 300.0, 0.0, 20.0)]
@@ -554,6 +572,7 @@ def test_scale_maps_metres_to_test_bed_centimetres() -> None:
     assert tel.z == pytest.approx(0.4, abs=0.02)
 
 
+@pytest.mark.slow
 def test_return_home_flies_back_to_the_source_and_lands() -> None:
     pads = [(1, 0.0, 0.0, 20.0), (2, 300.0, 0.0, 20.0)]
     with flight(pads) as (emu, v):
@@ -568,6 +587,7 @@ def test_return_home_flies_back_to_the_source_and_lands() -> None:
         assert controls(emu)[-2:] == ["go 0 0 80 100 m1", "land"]
 
 
+@pytest.mark.slow  # waits out the timeout
 def test_no_emulator_is_a_timeout_naming_the_vehicle() -> None:
     opts = VehicleOptions(speedup=SPEEDUP)
     v = open_vehicle(f"tello:127.0.0.{next(_hosts)}:18889", opts)

@@ -22,7 +22,7 @@ from maps.load import load_map
 
 # djitellopy binds UDP 8889/8890 process-wide, and the emulator a fixed loopback port: under
 # pytest-xdist every Tello test runs in the one worker of this group.
-pytestmark = pytest.mark.xdist_group("tello")
+pytestmark = [pytest.mark.xdist_group("tello"), pytest.mark.slow]
 
 _hosts = itertools.count(40)
 

@@ -160,6 +160,7 @@ def _fly_and_wait(app: SkywayApp, pilot: Pilot[Any], timeout: float) -> Any:
     return go()
 
 
+@pytest.mark.slow
 def test_fly_on_sim_until_delivered_then_switch_to_mavlink_over_udp(sydney: Any) -> None:
     city, graph, profile = sydney
     src, dst = "world-tower", "international-tower-2"  # about 2 minutes with a charging stop

@@ -212,6 +212,7 @@ def test_command_bar_flies_the_selected_sim_with_mavproxy_words(testbed: Any) ->
     asyncio.run(run())
 
 
+@pytest.mark.slow
 def test_connection_failures_show_as_state_not_tracebacks(testbed: Any) -> None:
     async def run() -> None:
         app = _app(testbed, vehicles=("bogus:thing",), connect_timeout_s=1.0, source="A",
@@ -254,6 +255,7 @@ def test_skyway_gcs_rejects_bad_options_with_one_line(capsys: pytest.CaptureFixt
 # djitellopy binds UDP 8889/8890 process-wide, and the emulator a fixed loopback port: under
 # pytest-xdist every Tello test runs in the one worker of this group.
 @pytest.mark.xdist_group("tello")
+@pytest.mark.slow
 def test_switch_between_sim_and_a_tello_emulator_each_with_its_own_telemetry(
     testbed: Any,
 ) -> None:

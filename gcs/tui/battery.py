@@ -51,7 +51,7 @@ class BatteryGauge(Vertical):
     def _relabel(self) -> None:
         measured = "-" if self.soc is None else f"{self.soc * 100:.0f}%"
         planned = "-" if self.planned is None else f"{self.planned * 100:.0f}%"
-        self.query_one("#battery-label", Label).update(
-            Text.assemble("SoC ", (f"{measured}   ", "bold"), f"planned {planned}"))
+        self.query_one("#battery-label", Label).update(  # its size is fixed (app.tcss)
+            Text.assemble("SoC ", (f"{measured}   ", "bold"), f"planned {planned}"), layout=False)
         self.set_class(self.soc is not None and self.planned is not None
                        and self.soc < self.planned - 0.05, "-below-plan")

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEEDUP = 10.0
+SPEEDUP = 10.0  # short flights; one instance still takes well under a core at this rate
 FIRST_INSTANCE = 3
 LAST_INSTANCE = 14
 # ArduPilot's CMAC test field, where SITL starts by default.
@@ -40,7 +40,8 @@ def sitl_dir() -> Path | None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark every test here ``sitl``; skip them all when there is no SITL."""
+    """Mark every test here ``sitl`` and ``slow`` (SITL runs on the wall clock); skip them all
+    when there is no SITL."""
     here = Path(__file__).parent
     have = sitl_dir()
     skip = pytest.mark.skip(reason="no ArduCopter SITL: set $SKYWAY_SITL_DIR or put it in "
@@ -48,6 +49,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if here in Path(str(item.fspath)).parents:
             item.add_marker(pytest.mark.sitl)
+            item.add_marker(pytest.mark.slow)
             if have is None:
                 item.add_marker(skip)
 
