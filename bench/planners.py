@@ -92,16 +92,17 @@ def main() -> None:
     else:
         plan = [(int(n), d, float(b)) for n in args.sizes.split(",")
                 for d in args.drones.split(",") for b in args.busy.split(",")]
+    families = {**DRONES, **MORE_DRONES}
+    unknown = sorted({d for _, d, _ in plan} - families.keys())
+    if unknown:
+        ap.error(f"--drones: unknown drone {unknown[0]!r}; known: {', '.join(families)}")
     t0 = time.perf_counter()
     rows: list[CellStats] = []
     graphs: dict[int, Any] = {}
     for n, drone, busy in plan:
         if n not in graphs:
             graphs[n] = city(n, cache)
-        if drone not in DRONES and drone not in MORE_DRONES:
-            msg = f"--drones: unknown drone {drone!r}; known: {', '.join([*DRONES, *MORE_DRONES])}"
-            raise SystemExit(msg)
-        profile, payload = DRONES[drone] if drone in DRONES else MORE_DRONES[drone]
+        profile, payload = families[drone]
         cell = Cell(city=f"synth-{n}", graph=graphs[n], profile=profile, busy_fraction=busy,
                     max_payload_kg=payload, requests=n_req, seed=args.seed)
         milp_sizes = {int(x) for x in args.milp_sizes.split(",") if x}

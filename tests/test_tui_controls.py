@@ -34,7 +34,7 @@ from gcs.tui.slots import LinkState
 from links.vehicle import LandedState
 from planners.plan import Plan, Request
 from planners.registry import backends, make_planner
-from tests.helpers_tui import logged
+from tests.helpers_tui import logged, submit
 
 SIZE = (150, 45)
 
@@ -342,15 +342,8 @@ def test_command_bar_completes_node_names_after_a_pad_verb() -> None:
 
 
 async def _command(pilot: Any, line: str) -> None:
-    """Enter a line in the command bar, submitted by the Input's own action rather than an
-    enter key: with a flight running the app never idles, and a pilot key press waits for
-    idleness up to a second at a time. Returns once the app has taken it (it clears the bar)."""
-    bar = pilot.app.query_one("#command", Input)
-    bar.focus()
-    await _until(pilot, lambda: bar.has_focus)
-    bar.value = line
-    await bar.action_submit()
-    await _until(pilot, lambda: bar.value == "")
+    """Enter a line in the command bar; returns once the app has taken it."""
+    await submit(pilot, "#command", line, timeout=30.0)
 
 
 def _cell_text(view: MapView, node: str, graph: Any) -> tuple[str, Any]:

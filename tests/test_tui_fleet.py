@@ -22,7 +22,7 @@ from typing import Any
 import pytest
 from rich.console import Console
 from textual.pilot import Pilot
-from textual.widgets import DataTable, Input, RichLog, Static, TabbedContent
+from textual.widgets import DataTable, RichLog, Static, TabbedContent
 
 from gcs.cli import build_parser, main
 from gcs.cmd_gcs import gcs_setup
@@ -34,6 +34,7 @@ from gcs.tui.occupancy import BOOKED, LANDED, strip
 from gcs.tui.telemetry import TelemetryPanel
 from tests.fleet_checker import check
 from tests.helpers_fleet import seeded_fleet
+from tests.helpers_tui import submit
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = (170, 50)
@@ -88,22 +89,8 @@ async def until(pilot: Pilot[Any], cond: Callable[[], bool], timeout: float, wha
 
 
 async def enter_order(pilot: Pilot[Any], text: str) -> None:
-    """Put ``text`` in the new-order field and submit it by the Input's own action (pasted,
-    not typed, and no enter key: with a fleet flying the app never idles, and each pilot key
-    press waits for idleness up to a second at a time). Returns once the panel has taken it
-    (it clears the field)."""
-    field = pilot.app.query_one("#fleet-order", Input)
-    field.focus()
-    t0 = time.monotonic()
-    while not field.has_focus:
-        assert time.monotonic() - t0 < 10, "the order field never took the focus"
-        await pilot.pause(0.05)
-    field.value = ""
-    field.insert_text_at_cursor(text)
-    await field.action_submit()
-    while field.value:
-        assert time.monotonic() - t0 < 10, f"the order {text!r} was never taken"
-        await pilot.pause(0.05)
+    """Enter ``text`` in the new-order field; returns once the panel has taken it."""
+    await submit(pilot, "#fleet-order", text)
 
 
 def all_delivered(app: SkywayApp, ids: set[str]) -> Callable[[], bool]:

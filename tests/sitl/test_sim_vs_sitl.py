@@ -43,21 +43,25 @@ def _on(url: str, scenario: Callable[[Autopilot], Any]) -> Any:
         ap.close()
 
 
+def _sim(speedup: float) -> MavSim:
+    """Our simulator with a boot as long as SITL's; it starts when entered."""
+    return MavSim("tcpin:127.0.0.1:0", origin=SITL_HOME, speedup=speedup,
+                  ready_after_s=SITL_BOOT_S)
+
+
 def _run_both(sitl_url: str, scenario: Callable[[Autopilot], Any], *,
               speedup: float = SPEEDUP, together: bool = True) -> tuple[Any, Any]:
-    """``scenario`` on SITL and on the simulator booted as long as SITL boots, each on its own
-    connection: at the same time (in two threads), or one after the other (``together=False``,
-    for the boot scenarios: with the simulator's thread beside it, SITL was once seen to send a
-    SYS_STATUS inside the unasked window under load)."""
-    on_sitl = None if together else _on(sitl_url, scenario)
-    with MavSim("tcpin:127.0.0.1:0", origin=SITL_HOME, speedup=speedup,
-                ready_after_s=SITL_BOOT_S) as sim:
-        sim_url = sim.url.removeprefix("mavlink:")
-        if not together:
-            return on_sitl, _on(sim_url, scenario)
-        with ThreadPoolExecutor(max_workers=1) as pool:
-            on_sim = pool.submit(_on, sim_url, scenario)
-            return _on(sitl_url, scenario), on_sim.result()
+    """``scenario`` on SITL and on our simulator, each on its own connection: at the same time
+    (in two threads), or one after the other (``together=False``, for the boot scenarios: with
+    the simulator's thread beside it, SITL was once seen to send a SYS_STATUS inside the
+    unasked window under load)."""
+    if not together:
+        on_sitl = _on(sitl_url, scenario)
+        with _sim(speedup) as sim:
+            return on_sitl, _on(sim.url.removeprefix("mavlink:"), scenario)
+    with _sim(speedup) as sim, ThreadPoolExecutor(max_workers=1) as pool:
+        on_sim = pool.submit(_on, sim.url.removeprefix("mavlink:"), scenario)
+        return _on(sitl_url, scenario), on_sim.result()
 
 
 @pytest.fixture
