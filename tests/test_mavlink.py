@@ -418,14 +418,21 @@ def test_change_speed_hold_and_return_home(sim_udp: tuple[MavSim, str]) -> None:
             await v.takeoff(10.0)
             s = sim.copter.state
             top = [0.0]
+            held = [False]  # the copter has taken DO_CHANGE_SPEED and come down to it
 
             async def watch() -> None:
+                # The target goes first and DO_CHANGE_SPEED after it (GUIDED resets the speed
+                # when it enters position control), so until the command arrives the copter
+                # speeds up towards its 15 m/s cruise: under load, past 5 m/s at 20x. From the
+                # moment it has slowed to the new speed it must hold it.
                 while True:
-                    top[0] = max(top[0], s.speed_mps)
+                    held[0] |= sim.copter.kin.cruise_mps == 5.0 and s.speed_mps <= 5.0 + 1e-6
+                    if held[0]:
+                        top[0] = max(top[0], s.speed_mps)
                     await asyncio.sleep(0.002)
 
             watcher = asyncio.ensure_future(watch())
-            await v.goto(40.0, 0.0, 10.0, speed_mps=5.0)  # DO_CHANGE_SPEED, then the target
+            await v.goto(40.0, 0.0, 10.0, speed_mps=5.0)  # the target, then DO_CHANGE_SPEED
             assert sim.copter.kin.cruise_mps == 5.0
             assert 4.0 < top[0] <= 5.0 + 1e-6  # PROFILE cruises at 15 m/s
             task = asyncio.ensure_future(v.goto(-60.0, 0.0, 10.0))
