@@ -23,6 +23,7 @@ import contextlib
 import json
 from typing import Any
 
+from rich.cells import cell_len
 from rich.text import Text
 from textual import on
 from textual.app import ComposeResult
@@ -30,10 +31,11 @@ from textual.containers import Horizontal, Vertical
 from textual.css.query import NoMatches
 from textual.widget import Widget
 from textual.widgets import DataTable, Input, RichLog, Static, TabbedContent, TabPane
+from textual.widgets.data_table import ColumnKey
 
 from gcs.fleet_session import DroneRow, FleetSession, FleetSetup, FleetSnapshot
 from gcs.tui.battery import BatteryGauge
-from gcs.tui.eventlog import LEVEL_STYLE
+from gcs.tui.eventlog import LEVEL_STYLE, BoxedLog
 from gcs.tui.mapview import Drone, FleetMark, MapView
 from gcs.tui.occupancy import OccupancyStrips
 from gcs.tui.plantable import clock
@@ -117,7 +119,7 @@ class FleetPanel(Widget):
         for col in DRONE_COLS:
             table.add_column(col, key=col)
         yield table
-        log = RichLog(id="fleet-events", wrap=True, markup=False, max_lines=500)
+        log = BoxedLog(id="fleet-events", max_lines=500)
         log.border_title = "drone events"
         yield log
 
@@ -163,12 +165,12 @@ class FleetPanel(Widget):
         app: Any = self.app
         table = self.query_one("#fleet-drones", DataTable)
         for d in snap.drones:
-            _upsert(table, d.id, drone_cells(d), DRONE_COLS)
+            upsert_row(table, d.id, drone_cells(d), DRONE_COLS)
         orders = app.query_one("#fleet-orders", DataTable)
         for o in snap.orders:
             cells = (o.id, o.source, o.destination, o.drone or "-", _styled(o.state),
                      _eta(o.eta_s))
-            _upsert(orders, o.id, cells, ORDER_COLS)
+            upsert_row(orders, o.id, cells, ORDER_COLS)
         app.query_one("#fleet-pads", OccupancyStrips).show(snap)
         view = app.query_one(MapView)
         view.fleet = tuple(FleetMark(d.id, d.telemetry.x, d.telemetry.y,
@@ -288,14 +290,18 @@ class FleetPanel(Widget):
             self.session.add_order(order)
 
 
-def _upsert(table: DataTable[Any], key: str, cells: tuple[Any, ...],
+def upsert_row(table: DataTable[Any], key: str, cells: tuple[Any, ...],
             cols: tuple[str, ...]) -> None:
     """Add row ``key`` or update the cells of it that changed, in place (the cursor stays
-    where it is, and a row that did not change costs no redraw)."""
+    where it is, and a row that did not change costs no redraw). A column widens for a value
+    wider than any before it and never narrows: the table does not jitter as states and
+    ETAs change length, and an update that fits costs a repaint, not a screen layout."""
     if key not in table.rows:
         table.add_row(*cells, key=key)
         return
     for col, value in zip(cols, cells, strict=True):
-        if str(table.get_cell(key, col)) != str(value):
-            table.update_cell(key, col, value, update_width=True)
+        text = str(value)
+        if str(table.get_cell(key, col)) != text:
+            wider = cell_len(text) > table.columns[ColumnKey(col)].content_width
+            table.update_cell(key, col, value, update_width=wider)
 
