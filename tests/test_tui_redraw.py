@@ -1,8 +1,10 @@
 """What a screen update costs: a log line or a fleet-table change repaints its widget and does
-not re-lay out the screen (a layout re-arranges and redraws every widget on it)."""
+not re-lay out the screen (a layout re-arranges and redraws every widget on it); the runner's
+progress, tens of events a second at a high speedup, is drawn at the panels' own rate."""
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 from collections.abc import Callable
 from typing import Any
@@ -13,8 +15,14 @@ from textual.message import Message
 from textual.widget import Widget
 from textual.widgets import DataTable, RichLog
 
+from gcs.cmd_map import network_from_args
+from gcs.events import Delivered, Progress
+from gcs.tui.app import GcsSetup, SkywayApp
+from gcs.tui.base import SHOW_EVERY_S
+from gcs.tui.battery import BatteryGauge
 from gcs.tui.eventlog import EventLog
 from gcs.tui.fleetview import upsert_row
+from gcs.tui.telemetry import TelemetryPanel
 
 LINES = 40  # more than the box holds, so the log scrolls
 
@@ -117,3 +125,43 @@ def test_fleet_table_columns_widen_for_a_wider_value_and_never_narrow() -> None:
     assert widths[6] == len("charging and waiting")
     # A layout for the new row and for each of the two growths, not one per update.
     assert 1 <= len([w for w in asked if isinstance(w, DataTable)]) <= 3, asked
+
+
+def _progress(t: float, eta_s: float, soc: float) -> Progress:
+    return Progress(t=t, frm="a", to="b", x=0.0, y=0.0, z=0.0, distance_left_m=10.0, soc=soc,
+                    planned_soc=0.8, eta_s=eta_s, stops_ahead=())
+
+
+def test_runner_progress_is_drawn_at_the_redraw_rate_and_in_order_with_other_events() -> None:
+    city, graph, profile = network_from_args(argparse.Namespace(map="testbed", drone=None))
+    app = SkywayApp(GcsSetup(city=city, graph=graph, profile=profile, vehicles=()))
+    seen: dict[str, Any] = {}
+
+    async def go() -> None:
+        async with app.run_test(size=(150, 45)) as pilot:
+            await pilot.pause()
+            tel, battery = app.query_one(TelemetryPanel), app.query_one(BatteryGauge)
+            battery.reset()
+            # A burst, as the runner sends at a high speedup: one mission second apart.
+            for k in range(50):
+                app.missions.show(_progress(float(k), 100.0 + k, 1.0 - k / 100))
+            seen["in the burst"] = tel.eta_s
+            await pilot.pause(3 * SHOW_EVERY_S)
+            seen["after a redraw"] = tel.eta_s
+            seen["history"] = list(battery.history)
+            # Another event draws what waits first, then itself: the delivery clears the ETA
+            # and the progress before it never comes back over it.
+            app.missions.show(_progress(50.0, 200.0, 0.5))
+            app.missions.show(Delivered(t=51.0, node="b", soc=0.5, offset_m=0.0))
+            seen["delivered"] = (tel.eta_s, tel.leg)
+            await pilot.pause(3 * SHOW_EVERY_S)
+            seen["later"] = tel.eta_s
+            seen["last sample"] = battery.history[-1]
+
+    asyncio.run(go())
+    assert seen["in the burst"] is None  # nothing drawn per event
+    assert seen["after a redraw"] == 149.0  # the latest progress, at the next redraw
+    assert seen["history"] == [1.0 - k / 100 for k in range(50)]  # every SoC sample kept
+    assert seen["delivered"] == (None, "delivered at b")
+    assert seen["later"] is None
+    assert seen["last sample"] == 0.5

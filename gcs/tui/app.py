@@ -22,7 +22,7 @@ from textual.screen import Screen
 from textual.widgets import Footer, Header, Input, TabbedContent, TabPane
 
 from gcs.simworld import SimWorld
-from gcs.tui.base import GcsSetup
+from gcs.tui.base import SHOW_EVERY_S, GcsSetup
 from gcs.tui.battery import BatteryGauge
 from gcs.tui.commandbar import (
     CommandBar,
@@ -177,6 +177,7 @@ class SkywayApp(App[None]):
             self.connect_vehicle(url)
         self.set_interval(0.25, self.vehicle_links.check_links)
         self.set_interval(0.5, self.pads.sync)
+        self.set_interval(SHOW_EVERY_S, self.missions.flush)
         self._prepare_job(self.setup.planner or default_planner())
 
     # ------------------------------------------------------------------------------- helpers

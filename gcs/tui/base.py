@@ -22,6 +22,9 @@ from gcs.tui.slots import VehicleSlot
 from maps import CityMap
 from planners import DroneProfile, Plan, Request
 
+SHOW_EVERY_S = 0.1  # wall seconds between redraws of live state (telemetry, a runner's progress)
+SAMPLE_EVERY_S = 0.5  # vehicle seconds between the battery gauge's SoC samples
+
 if TYPE_CHECKING:
     from textual.css.query import DOMQuery, QueryType
     from textual.message import Message

@@ -23,7 +23,7 @@ from typing import Any, TypeVar
 
 from textual.widgets import Input
 
-from gcs.tui.base import GroundStation
+from gcs.tui.base import SAMPLE_EVERY_S, SHOW_EVERY_S, GroundStation
 from gcs.tui.battery import BatteryGauge
 from gcs.tui.commandbar import VehicleCommand
 from gcs.tui.mapview import Drone, MapView
@@ -37,8 +37,6 @@ T = TypeVar("T")
 
 LINK_STALE_S = 2.0  # no fresh telemetry (or heartbeat) for this long shows the link as lost
 MIN_SPEEDUP, MAX_SPEEDUP = 0.25, 500.0  # the speed control's range (times real time)
-SHOW_EVERY_S = 0.1  # wall seconds between reads of an in-process sim's telemetry
-SAMPLE_EVERY_S = 0.5  # vehicle seconds between the battery gauge's SoC samples
 CLOSE_S = 2.0  # wall seconds a vehicle gets to close when the app quits
 
 

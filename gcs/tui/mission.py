@@ -32,7 +32,7 @@ from gcs.events import (
     Replanned,
     StopReached,
 )
-from gcs.tui.base import GroundStation
+from gcs.tui.base import SAMPLE_EVERY_S, GroundStation
 from gcs.tui.battery import BatteryGauge
 from gcs.tui.commandbar import VehicleCommand
 from gcs.tui.mapview import MapView
@@ -43,7 +43,6 @@ from links import LinkError
 from planners import Plan, Request
 
 AT_SOURCE_M = 5.0  # the vehicle must stand this close to the source to fly a plan
-SAMPLE_EVERY_S = 0.5  # mission seconds between the battery gauge's SoC samples
 
 
 class MissionEvent(Message):
@@ -71,6 +70,12 @@ class MissionControl:
         self.app = app
         self._charging_at: str | None = None
         self._sampled: float | None = None  # mission time of the gauge's last sample
+        # Progress comes with every telemetry sample the runner takes, tens a second at a
+        # high speedup: the latest one and the SoC samples since the last redraw wait for
+        # ``flush`` (every ``SHOW_EVERY_S``, and before any other event), so the panels redraw
+        # at a rate of their own whatever the speed.
+        self._progress: Progress | None = None
+        self._socs: list[float] = []
 
     # ----------------------------------------------------------------------------- flying
     def fly(self) -> None:
@@ -98,7 +103,7 @@ class MissionControl:
                 return
         app.form.show_error("")
         app.query_one(BatteryGauge).reset()
-        self._sampled = None
+        self._sampled, self._progress, self._socs = None, None, []
         app.run_worker(self._job(slot, app.plan, app.request, app.planner_name),
                        group="mission", exclusive=True, exit_on_error=False)
 
@@ -156,6 +161,7 @@ class MissionControl:
     def ended(self, message: MissionEnded) -> None:
         """After the mission's last event: clear it, carry its pad marks, show the result."""
         app = self.app
+        self.flush()
         app.runner, app.runner_world = None, None
         with contextlib.suppress(NoMatches):  # the app may be closing down
             app.pads.carry_marks(message.end_t)
@@ -189,20 +195,20 @@ class MissionControl:
 
     # ----------------------------------------------------------------------------- showing
     def show(self, event: Event) -> None:
-        """Show one runner event (matched by class)."""
+        """Show one runner event (matched by class); progress at the next ``flush``."""
         app = self.app
+        t = event.t
+        if isinstance(event, Progress | Charging | LegStarted | StopReached | Delivered):
+            self._sample(t, event.soc)
+        if isinstance(event, Progress):
+            self._progress = event
+            return
+        self.flush()
         try:
             telemetry, battery = app.query_one(TelemetryPanel), app.query_one(BatteryGauge)
         except NoMatches:  # the app is closing down
             return
-        t = event.t
-        if isinstance(event, Progress | Charging | LegStarted | StopReached | Delivered):
-            self._sample(battery, t, event.soc)
         match event:
-            case Progress():
-                telemetry.eta_s = event.eta_s
-                battery.planned = event.planned_soc
-                return
             case Charging():
                 battery.planned = event.target
                 if self._charging_at != event.node:
@@ -238,13 +244,29 @@ class MissionControl:
                               level="warn")
         self._charging_at = None
 
-    def _sample(self, battery: BatteryGauge, t: float, soc: float) -> None:
+    def flush(self) -> None:
+        """Draw the progress and SoC samples that came since the last redraw."""
+        progress, socs = self._progress, self._socs
+        if progress is None and not socs:
+            return
+        self._progress, self._socs = None, []
+        try:
+            telemetry, battery = (self.app.query_one(TelemetryPanel),
+                                  self.app.query_one(BatteryGauge))
+        except NoMatches:  # the app is closing down
+            return
+        battery.record(*socs)
+        if progress is not None:
+            telemetry.eta_s = progress.eta_s
+            battery.planned = progress.planned_soc
+
+    def _sample(self, t: float, soc: float) -> None:
         """The gauge's SoC history in flight, from the runner's events: on mission time, so
         the same flight draws the same history at any playback speed."""
         last = self._sampled
         if last is None or t - last >= SAMPLE_EVERY_S or t < last:
             self._sampled = t
-            battery.record(soc)
+            self._socs.append(soc)
 
     def _replanned(self, event: Replanned) -> None:
         app = self.app
