@@ -26,6 +26,7 @@ import multiprocessing
 import os
 import re
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -43,25 +44,40 @@ def _burn() -> None:
         pass
 
 
+class NoCommit(Exception):
+    """``git worktree add`` refused the commit (git has said why)."""
+
+
 @contextlib.contextmanager
 def checkout(rev: str) -> Iterator[Path]:
     """Commit ``rev`` in a temporary git worktree, removed afterwards."""
-    where = Path(tempfile.mkdtemp(prefix="skyway-suite-")) / "tree"
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach", str(where),
-                    rev], check=True)
+    top = Path(tempfile.mkdtemp(prefix="skyway-suite-"))
+    where = top / "tree"
+    added = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach",
+                            str(where), rev], check=False)
+    if added.returncode != 0:
+        shutil.rmtree(top, ignore_errors=True)
+        msg = f"no commit {rev!r} to check out in {ROOT}"
+        raise NoCommit(msg)
     try:
         yield where
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(where)],
                        check=False)
+        shutil.rmtree(top, ignore_errors=True)
 
 
 def _env(tree: Path) -> dict[str, str]:
-    """Import the packages of ``tree`` (in the tests and in the processes they start)."""
-    return {**os.environ, "PYTHONPATH": str(tree)}
+    """Import the packages of ``tree`` (in the tests and in the processes they start); a
+    worktree elsewhere finds this checkout's SITL as the checkout does."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    sitl = ROOT.parent / "shared" / "sitl"
+    if "SKYWAY_SITL_DIR" not in env and sitl.is_dir():
+        env["SKYWAY_SITL_DIR"] = str(sitl)
+    return env
 
 
-def test_ids(tree: Path) -> list[str]:
+def node_ids(tree: Path) -> list[str]:
     """The node ids of the tests in ``tree``."""
     out = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q",
                           "-p", "no:cacheprovider"], cwd=tree, env=_env(tree),
@@ -106,11 +122,15 @@ def main() -> None:
     args = ap.parse_args()
     with contextlib.ExitStack() as stack:
         tree, ids = ROOT, None
-        if args.at:
-            tree = stack.enter_context(checkout(args.at))
-        elif args.tests_of:
-            old = test_ids(stack.enter_context(checkout(args.tests_of)))
-            now = set(test_ids(ROOT))
+        try:
+            if args.at:
+                tree = stack.enter_context(checkout(args.at))
+            elif args.tests_of:
+                old = node_ids(stack.enter_context(checkout(args.tests_of)))
+        except NoCommit as exc:
+            ap.error(str(exc))
+        if args.tests_of:
+            now = set(node_ids(ROOT))
             ids = [i for i in old if i in now]
             if not ids:
                 ap.error(f"no test of {args.tests_of} is here by that name")

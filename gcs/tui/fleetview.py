@@ -291,7 +291,7 @@ class FleetPanel(Widget):
 
 
 def upsert_row(table: DataTable[Any], key: str, cells: tuple[Any, ...],
-            cols: tuple[str, ...]) -> None:
+               cols: tuple[str, ...]) -> None:
     """Add row ``key`` or update the cells of it that changed, in place (the cursor stays
     where it is, and a row that did not change costs no redraw). A column widens for a value
     wider than any before it and never narrows: the table does not jitter as states and
