@@ -14,6 +14,7 @@ from textual.app import App, ComposeResult
 from textual.message import Message
 from textual.widget import Widget
 from textual.widgets import DataTable, RichLog
+from textual.widgets.data_table import ColumnKey
 
 from gcs.cmd_map import network_from_args
 from gcs.events import Delivered, Progress
@@ -110,8 +111,7 @@ def test_fleet_table_columns_widen_for_a_wider_value_and_never_narrow() -> None:
         yield setup
 
         def width() -> None:
-            widths.append(table.columns[next(c for c in table.columns if c.value == "state")]
-                          .content_width)
+            widths.append(table.columns[ColumnKey("state")].content_width)
         yield width
         for state in ("charging", "stop", "flying", "standing", "idle"):
             yield lambda state=state: upsert_row(table, "d1", ("d1", state), cols)
