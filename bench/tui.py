@@ -2,8 +2,9 @@
 
 Mounts the canvas in a headless Textual app of the given size and prints: the one-off preparation
 (burning footprints and no-fly zones into grids), the static-layer sampling that a zoom or pan
-costs, and the per-frame redraw (static layers cached; the path, stops and the drone drawn, every
-row rendered to strips), which must stay under 30 ms for 10 Hz telemetry.
+costs, the full redraw of a frame (static layers cached; the path, stops and the drone drawn,
+every row rendered to strips: a new path, stop or busy pad), which must stay under 30 ms for
+10 Hz telemetry, and a drone move (what a telemetry sample costs: the rows it left and entered).
 
     .venv/bin/python bench/tui.py [--buildings 1000] [--cols 160] [--rows 48] [--frames 50]
 """
@@ -72,6 +73,12 @@ async def _run(args: argparse.Namespace) -> None:
         canvas.path, canvas.stops = path, path[1:-1:3]
         canvas.source, canvas.destination = path[0], path[-1]
         canvas.frame()  # static layers and path cached, as after the first paint
+        moves = []
+        for i in range(args.frames):
+            x, y = scene.position(path[i % len(path)])
+            t0 = time.perf_counter()
+            canvas.drone = Drone(x, y, (i * 37.0) % 360.0)
+            moves.append((time.perf_counter() - t0) * 1e3)
         frames = []
         for i in range(args.frames):
             x, y = scene.position(path[i % len(path)])
@@ -86,7 +93,8 @@ async def _run(args: argparse.Namespace) -> None:
           f"path {len(path)} nodes")
     print(f"prepare (once per map): {prep_ms:.1f} ms")
     print(f"static layers (per zoom/pan): {_ms(statics)}")
-    print(f"redraw per frame (telemetry update): {_ms(frames)}")
+    print(f"full redraw (new path, stops or pads): {_ms(frames)}")
+    print(f"drone move (a telemetry sample): {_ms(moves)}")
 
 
 def main() -> None:

@@ -1,6 +1,7 @@
 """What a screen update costs: a log line or a fleet-table change repaints its widget and does
-not re-lay out the screen (a layout re-arranges and redraws every widget on it); the runner's
-progress, tens of events a second at a high speedup, is drawn at the panels' own rate."""
+not re-lay out the screen (a layout re-arranges and redraws every widget on it); the drone
+moving repaints the map rows it left and entered, not the map; the runner's progress and a
+vehicle's telemetry, tens a second at a high speedup, are drawn at the panels' own rate."""
 
 from __future__ import annotations
 
@@ -23,7 +24,11 @@ from gcs.tui.base import SHOW_EVERY_S
 from gcs.tui.battery import BatteryGauge
 from gcs.tui.eventlog import EventLog
 from gcs.tui.fleetview import upsert_row
+from gcs.tui.mapview import Drone, MapView
+from gcs.tui.scene import Scene
+from gcs.tui.slots import LinkState, VehicleSlot
 from gcs.tui.telemetry import TelemetryPanel
+from links import LandedState, Telemetry
 
 LINES = 40  # more than the box holds, so the log scrolls
 
@@ -165,3 +170,111 @@ def test_runner_progress_is_drawn_at_the_redraw_rate_and_in_order_with_other_eve
     assert seen["delivered"] == (None, "delivered at b")
     assert seen["later"] is None
     assert seen["last sample"] == 0.5
+
+
+class _Map(MapView):
+    """The map canvas, noting each row it is asked to draw."""
+
+    def __init__(self, scene: Scene) -> None:
+        super().__init__(scene, id="w")
+        self.drawn: list[int] = []
+
+    def render_line(self, y: int) -> Any:
+        self.drawn.append(y)
+        return super().render_line(y)
+
+
+class _MapBox(App[None]):
+    """The map in a bordered box, as the ground station shows it."""
+
+    CSS = "#w { height: 16; width: 60; border: round white; }"
+
+    def __init__(self, scene: Scene) -> None:
+        super().__init__()
+        self.scene = scene
+
+    def compose(self) -> ComposeResult:
+        yield _Map(self.scene)
+
+
+def _cells(strips: list[Any]) -> list[list[tuple[str, Any]]]:
+    return [[(seg.text, seg.style) for seg in strip] for strip in strips]
+
+
+def test_the_drone_moving_redraws_the_map_rows_it_left_and_entered_only() -> None:
+    city, graph, _ = network_from_args(argparse.Namespace(map="testbed", drone=None))
+    scene = Scene(city, graph)
+    seen: dict[str, Any] = {}
+
+    async def go() -> None:
+        app = _MapBox(scene)
+        async with app.run_test(size=(70, 20)) as pilot:
+            view = app.query_one(_Map)
+            await pilot.pause()
+            rows = view.view.rows
+            # Two rooftops on different rows of the map.
+            cell = {n: view.view.cell_of(*scene.position(n)) for n in graph.nodes}
+            a, b = next((a, b) for a in graph.nodes for b in graph.nodes
+                        if cell[a] and cell[b] and cell[a][1] != cell[b][1])
+            view.path = (a, b)
+            view.drone = Drone(*scene.position(a), 90.0)
+            await pilot.pause()
+            view.drawn.clear()
+            view.drone = Drone(*scene.position(b), 90.0)
+            await pilot.pause()
+            seen["moved"] = set(view.drawn)
+            seen["rows"] = {cell[a][1], cell[b][1]}
+            shown = _cells(view.frame())
+            seen["same as a full redraw"] = shown == _cells(view.redraw())
+            seen["arrow"] = "".join(text for text, _ in shown[cell[b][1]])[cell[b][0]]
+            view.drawn.clear()
+            x, y = scene.position(b)
+            view.drone = Drone(x + 1e-6, y, 90.0)  # within its cell, same heading
+            await pilot.pause()
+            seen["stayed"] = list(view.drawn)
+            view.drawn.clear()
+            view.path = (b, a)  # not the drone: the whole map
+            await pilot.pause()
+            seen["path"] = set(view.drawn) == set(range(rows))
+
+    asyncio.run(go())
+    assert seen["moved"] == seen["rows"], seen
+    assert seen["same as a full redraw"]  # the row it left shows what was under it again
+    assert seen["arrow"] == "→"
+    assert seen["stayed"] == []
+    assert seen["path"]
+
+
+def _telemetry(t: float, x: float, soc: float) -> Telemetry:
+    return Telemetry(time_s=t, x=x, y=0.0, z=10.0, lat=0.0, lon=0.0, alt=10.0, heading_deg=90.0,
+                     speed_mps=5.0, soc=soc, voltage=16.0, armed=True, mode="GUIDED",
+                     landed=LandedState.IN_AIR, gps_ok=True, ekf_ok=True, heartbeat_age_s=0.1)
+
+
+def test_telemetry_faster_than_the_screen_is_drawn_once_a_redraw_with_the_latest() -> None:
+    city, graph, profile = network_from_args(argparse.Namespace(map="testbed", drone=None))
+    app = SkywayApp(GcsSetup(city=city, graph=graph, profile=profile, vehicles=()))
+    seen: dict[str, Any] = {}
+
+    async def go() -> None:
+        async with app.run_test(size=(150, 45)) as pilot:
+            await pilot.pause()
+            # A vehicle over a socket, as its stream hands in each sample.
+            slot = VehicleSlot(key="v1", url="udpin:127.0.0.1:14550",
+                               state=LinkState.CONNECTED)
+            app.slots[slot.key], app.selected = slot, slot.key
+            tel, battery = app.query_one(TelemetryPanel), app.query_one(BatteryGauge)
+            battery.reset()
+            for k in range(30):  # a quarter of a vehicle second apart
+                app.vehicle_links.take(slot, _telemetry(0.25 * k, float(k), 1.0 - k / 100))
+            seen["in the burst"] = tel.telemetry
+            await pilot.pause(3 * SHOW_EVERY_S)
+            seen["after a redraw"] = (tel.telemetry.x if tel.telemetry else None,
+                                      app.query_one(MapView).drone, battery.soc)
+            seen["history"] = list(battery.history)
+
+    asyncio.run(go())
+    assert seen["in the burst"] is None  # nothing drawn per sample
+    assert seen["after a redraw"] == (29.0, Drone(29.0, 0.0, 90.0), 0.71)
+    # The gauge's SoC trace: one sample every half vehicle second, in order.
+    assert seen["history"] == [1.0 - k / 100 for k in range(0, 30, 2)]

@@ -177,8 +177,15 @@ class SkywayApp(App[None]):
             self.connect_vehicle(url)
         self.set_interval(0.25, self.vehicle_links.check_links)
         self.set_interval(0.5, self.pads.sync)
-        self.set_interval(SHOW_EVERY_S, self.missions.flush)
+        self.set_interval(SHOW_EVERY_S, self._show_live)
         self._prepare_job(self.setup.planner or default_planner())
+
+    def _show_live(self) -> None:
+        """Redraw the live panels once for what came since the last time: the selected
+        vehicle's telemetry, then the mission's progress (one rate for both, whatever the
+        speed or the telemetry rate)."""
+        self.vehicle_links.paint()
+        self.missions.flush()
 
     # ------------------------------------------------------------------------------- helpers
     @property

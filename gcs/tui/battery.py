@@ -20,6 +20,7 @@ class BatteryGauge(Vertical):
     def __init__(self, *, id: str | None = None) -> None:
         super().__init__(id=id)
         self.history: list[float] = []
+        self._shown: tuple[str, str] | None = None  # the figures the label shows
 
     def compose(self) -> ComposeResult:
         yield Label("SoC -", id="battery-label")
@@ -51,7 +52,10 @@ class BatteryGauge(Vertical):
     def _relabel(self) -> None:
         measured = "-" if self.soc is None else f"{self.soc * 100:.0f}%"
         planned = "-" if self.planned is None else f"{self.planned * 100:.0f}%"
-        self.query_one("#battery-label", Label).update(  # its size is fixed (app.tcss)
-            Text.assemble("SoC ", (f"{measured}   ", "bold"), f"planned {planned}"), layout=False)
+        if (measured, planned) != self._shown:  # a redraw only when a figure shown changes
+            self._shown = (measured, planned)
+            self.query_one("#battery-label", Label).update(  # its size is fixed (app.tcss)
+                Text.assemble("SoC ", (f"{measured}   ", "bold"), f"planned {planned}"),
+                layout=False)
         self.set_class(self.soc is not None and self.planned is not None
                        and self.soc < self.planned - 0.05, "-below-plan")

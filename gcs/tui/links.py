@@ -21,9 +21,10 @@ from collections.abc import Coroutine, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
+from textual.css.query import NoMatches
 from textual.widgets import Input
 
-from gcs.tui.base import SAMPLE_EVERY_S, SHOW_EVERY_S, GroundStation
+from gcs.tui.base import SAMPLE_EVERY_S, GroundStation
 from gcs.tui.battery import BatteryGauge
 from gcs.tui.commandbar import VehicleCommand
 from gcs.tui.mapview import Drone, MapView
@@ -64,6 +65,12 @@ class VehicleLinks:
         self.app = app
         self._seq = 0
         self._last_sample: dict[str, float] = {}
+        # In-process sims whose snapshots ``paint`` reads, with the SoC samples their world took.
+        self._watched: dict[str, tuple[VehicleSlot, deque[Telemetry]]] = {}
+        # What the selected vehicle sent since the last paint: its SoC samples, and whether its
+        # telemetry changed (the panels redraw once a paint, however fast telemetry comes).
+        self._socs: list[float] = []
+        self._changed = False
 
     def connect(self, url: str) -> VehicleSlot:
         """Add a vehicle slot for ``url`` and connect it in a worker; failures become its state."""
@@ -82,6 +89,7 @@ class VehicleLinks:
             self.app.selected = key
             slot = self.app.slots[key]
             self.app.log_event(f"selected vehicle {slot.url}")
+            self._socs = []  # the previous vehicle's
             self.app.query_one(BatteryGauge).reset()
             self.show_slots()
             self.show_telemetry(slot)
@@ -130,16 +138,16 @@ class VehicleLinks:
             return
         try:
             async for t in vehicle.stream(rate_hz=10.0):
-                self._on_telemetry(slot, t)
+                self.take(slot, t)
         except LinkError as exc:
             slot.state, slot.detail = LinkState.LOST, str(exc)
             self.app.log_event(f"{slot.url}: {exc}", level="error")
             self.show_slots()
 
     async def _watch(self, slot: VehicleSlot) -> None:
-        """Show an in-process sim's telemetry at the screen's pace (its latest snapshot every
-        ``SHOW_EVERY_S`` wall seconds: only a reference, safe to read), and its SoC history as
-        sampled in its world every ``SAMPLE_EVERY_S`` vehicle seconds, at any speed."""
+        """Keep an in-process sim's SoC history as sampled in its world every ``SAMPLE_EVERY_S``
+        vehicle seconds, at any speed, for ``paint`` to show with its latest snapshot (only a
+        reference, safe to read); until the link's worker is cancelled."""
         assert slot.vehicle is not None and slot.world is not None
         vehicle = slot.vehicle
         samples: deque[Telemetry] = deque(maxlen=10_000)
@@ -151,17 +159,28 @@ class VehicleLinks:
                 await asyncio.sleep(SAMPLE_EVERY_S)
 
         sampler = slot.world.submit(sample())
-        seen: Telemetry | None = None
+        self._watched[slot.key] = (slot, samples)
         try:
-            while True:
-                taken = [samples.popleft() for _ in range(len(samples))]
-                t = vehicle.telemetry
-                if t is not None and (t is not seen or taken):
-                    seen = t
-                    self._on_telemetry(slot, t, taken)
-                await asyncio.sleep(SHOW_EVERY_S)
+            await asyncio.Event().wait()
         finally:
+            self._watched.pop(slot.key, None)
             sampler.cancel()
+
+    def paint(self) -> None:
+        """Show what came since the last paint (every ``SHOW_EVERY_S`` wall seconds): each
+        in-process sim's latest snapshot and samples, and the selected vehicle's telemetry."""
+        for watched, samples in list(self._watched.values()):
+            taken = [samples.popleft() for _ in range(len(samples))]
+            t = watched.vehicle.telemetry if watched.vehicle is not None else None
+            if t is not None and (t is not watched.telemetry or taken):
+                self.take(watched, t, taken)
+        selected = self.app.vehicle_slot
+        if not self._changed or selected is None:
+            return
+        socs, self._socs, self._changed = self._socs, [], False
+        with contextlib.suppress(NoMatches):  # the app is closing down
+            self.app.query_one(BatteryGauge).record(*socs)
+            self.show_telemetry(selected)
 
     async def on_vehicle(self, slot: VehicleSlot, coro: Coroutine[Any, Any, T]) -> T:
         """Await a call on ``slot``'s vehicle where the vehicle lives (its world, or here)."""
@@ -177,23 +196,22 @@ class VehicleLinks:
                     await asyncio.wait_for(self.on_vehicle(slot, slot.vehicle.close()), CLOSE_S)
         await asyncio.to_thread(self.app.world.close)
 
-    def _on_telemetry(self, slot: VehicleSlot, t: Telemetry,
-                      samples: Sequence[Telemetry] | None = None) -> None:
-        """Take ``t`` as the slot's telemetry; the battery gauge records ``samples`` (default:
-        ``t``) at most every ``SAMPLE_EVERY_S`` vehicle seconds while the vehicle flies by
-        hand (in a mission, mission control records the runner's SoC instead)."""
+    def take(self, slot: VehicleSlot, t: Telemetry,
+             samples: Sequence[Telemetry] | None = None) -> None:
+        """Take ``t`` as the slot's telemetry, for the next ``paint``; the battery gauge
+        records ``samples`` (default: ``t``) at most every ``SAMPLE_EVERY_S`` vehicle seconds
+        while the vehicle flies by hand (in a mission, mission control records the runner's SoC
+        instead)."""
         slot.telemetry, slot.fresh_at = t, time.monotonic()
         if slot.key != self.app.selected:
             return
-        socs = []
+        self._changed = True
         for s in () if self.app.runner is not None else (t,) if samples is None else samples:
             last = self._last_sample.get(slot.key)
             if s.armed and (last is None or s.time_s - last >= SAMPLE_EVERY_S
                             or s.time_s < last):
                 self._last_sample[slot.key] = s.time_s
-                socs.append(s.soc)
-        self.app.query_one(BatteryGauge).record(*socs)
-        self.show_telemetry(slot)
+                self._socs.append(s.soc)
 
     def show_telemetry(self, slot: VehicleSlot) -> None:
         panel = self.app.query_one(TelemetryPanel)

@@ -3,8 +3,9 @@ planned path with its stops, pads marked busy, and the drone as an arrow showing
 (a fleet: every drone's arrow with its label).
 
 Drawn in braille (2 x 4 dots per cell) over cell backgrounds. Static layers come from
-:mod:`gcs.tui.scene` and are cached per view; a frame only adds the path and the drone. Keys and
-the mouse zoom and pan; a click picks the nearest node.
+:mod:`gcs.tui.scene` and are cached per view; a frame only adds the path, the marks and the
+drone, and the drone moving redraws the one or two rows it left and entered. Keys and the mouse
+zoom and pan; a click picks the nearest node.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from rich.segment import Segment
 from rich.style import Style
 from textual import events
 from textual.binding import Binding, BindingType
+from textual.geometry import Region
 from textual.message import Message
 from textual.reactive import reactive
 from textual.strip import Strip
@@ -96,9 +98,9 @@ def compose_frame(
     static: StaticLayer,
     path_bits: np.ndarray,
     overlays: dict[tuple[int, int], tuple[str, int]],
-    styles: _Styles,
-) -> list[Strip]:
-    """One frame's strips: static layers, the path's dots and the glyph overlays."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """One frame's cells: the static layers, the path's dots and the glyph overlays, as code
+    points and style keys (fg kind * 16 + bg index), row by column."""
     view = static.view
     rows, cols = view.rows, view.cols
     bits = np.where(path_bits > 0, path_bits, static.edge_bits)
@@ -114,14 +116,25 @@ def compose_frame(
         if 0 <= c < cols and 0 <= r < rows:
             codes[r, c] = ord(glyph)
             fg[r, c] = kind
-    keys = (fg * 16 + bg).astype(np.int64)
-    strips: list[Strip] = []
-    for r in range(rows):
-        text = codes[r].astype("<u4").tobytes().decode("utf-32-le")
-        row_keys = keys[r]
-        segs = [Segment(text[a:b], styles.get(int(row_keys[a]))) for a, b in iter_runs(row_keys)]
-        strips.append(Strip(segs, cols))
-    return strips
+    return codes, (fg * 16 + bg).astype(np.int64)
+
+
+def row_strip(codes: np.ndarray, keys: np.ndarray, styles: _Styles) -> Strip:
+    """One row of a frame as a strip: a segment per run of one style."""
+    text = codes.astype("<u4").tobytes().decode("utf-32-le")
+    segs = [Segment(text[a:b], styles.get(int(keys[a]))) for a, b in iter_runs(keys)]
+    return Strip(segs, len(codes))
+
+
+@dataclass(slots=True)
+class _Frame:
+    """A drawn frame: everything but the drone (cells and strips), and the drone's cell."""
+
+    codes: np.ndarray
+    keys: np.ndarray
+    base: list[Strip]
+    strips: list[Strip]
+    drone: tuple[int, int, str] | None = None  # column, row, arrow
 
 
 class MapView(Widget, can_focus=True):
@@ -142,7 +155,8 @@ class MapView(Widget, can_focus=True):
     busy: reactive[tuple[str, ...]] = reactive(())  # pads busy now: no landing there
     source: reactive[str | None] = reactive(None)
     destination: reactive[str | None] = reactive(None)
-    drone: reactive[Drone | None] = reactive(None)
+    # Not repainted by itself: ``watch_drone`` redraws the rows the drone left and entered.
+    drone: reactive[Drone | None] = reactive(None, repaint=False)
     fleet: reactive[tuple[FleetMark, ...]] = reactive(())
 
     class Picked(Message):
@@ -159,7 +173,7 @@ class MapView(Widget, can_focus=True):
         self._fitted = True
         self._static: StaticLayer | None = None
         self._path_bits: tuple[View, tuple[str, ...], np.ndarray] | None = None
-        self._frame: list[Strip] | None = None
+        self._frame: _Frame | None = None
         self._styles = _Styles()
         self._drag: tuple[int, int, View] | None = None
         self._dragged = False
@@ -241,7 +255,19 @@ class MapView(Widget, can_focus=True):
         self._invalidate()
 
     def watch_drone(self) -> None:
-        self._invalidate()
+        """Only the drone moved: redraw the rows it left and entered, if it changed cell or
+        heading arrow (a map row is a few hundred segments; the drone is one cell)."""
+        view = self.view  # first: a new view drops the frame
+        f = self._frame
+        if f is None or len(f.strips) != view.rows:
+            self._invalidate()
+            return
+        before, after = f.drone, self._drone_cell()
+        if after == before:
+            return
+        self._place_drone(f, after)
+        rows = {at[1] for at in (before, after) if at is not None}
+        self.refresh(*(Region(0, r, view.cols, 1) for r in rows))
 
     def watch_fleet(self) -> None:
         self._invalidate()
@@ -255,8 +281,8 @@ class MapView(Widget, can_focus=True):
     def frame(self) -> list[Strip]:
         """The current frame, rebuilding only the layers that changed."""
         view = self.view
-        if self._frame is not None and len(self._frame) == view.rows:
-            return self._frame
+        if self._frame is not None and len(self._frame.strips) == view.rows:
+            return self._frame.strips
         if self._static is None or self._static.view != view:
             self._static = self.scene.static_layer(view)
             self._update_title()
@@ -277,12 +303,31 @@ class MapView(Widget, can_focus=True):
         for at, mark in cells:
             if at is not None:
                 overlays[at] = (heading_arrow(mark.heading_deg), FG_FLEET)
-        if self.drone is not None:
-            cell = view.cell_of(self.drone.x, self.drone.y)
-            if cell is not None:
-                overlays[cell] = (heading_arrow(self.drone.heading_deg), FG_DRONE)
-        self._frame = compose_frame(self.scene, self._static, cached[2], overlays, self._styles)
-        return self._frame
+        codes, keys = compose_frame(self.scene, self._static, cached[2], overlays)
+        base = [row_strip(codes[r], keys[r], self._styles) for r in range(view.rows)]
+        self._frame = _Frame(codes, keys, base, list(base))
+        self._place_drone(self._frame, self._drone_cell())
+        return self._frame.strips
+
+    def _drone_cell(self) -> tuple[int, int, str] | None:
+        """Where the drone is drawn in the current view, with its arrow; None out of view."""
+        if self.drone is None:
+            return None
+        cell = self.view.cell_of(self.drone.x, self.drone.y)
+        return None if cell is None else (cell[0], cell[1], heading_arrow(self.drone.heading_deg))
+
+    def _place_drone(self, f: _Frame, at: tuple[int, int, str] | None) -> None:
+        """Draw the drone at ``at`` over the frame ``f``, restoring the row it was on."""
+        if f.drone is not None:
+            r = f.drone[1]
+            f.strips[r] = f.base[r]
+        f.drone = at
+        if at is not None:
+            c, r, arrow = at
+            codes, keys = f.codes[r].copy(), f.keys[r].copy()
+            codes[c] = ord(arrow)
+            keys[c] = FG_DRONE * 16 + keys[c] % 16
+            f.strips[r] = row_strip(codes, keys, self._styles)
 
     def _mark(self, overlays: dict[tuple[int, int], tuple[str, int]], nodes: Sequence[str],
               glyph: str, kind: int) -> None:

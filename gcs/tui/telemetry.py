@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from rich.table import Table
 from rich.text import Text
 from textual.reactive import reactive
 from textual.widgets import Static
@@ -22,6 +21,21 @@ def link_text(t: Telemetry | None, state: str) -> Text:
     return Text(f"ok  hb {t.heartbeat_age_s:.1f} s{lag}", style="green")
 
 
+def label_rows(rows: list[tuple[str, str | Text]]) -> Text:
+    """Rows of a dim label and its value, the values aligned in a column; a value too long for
+    the panel ends in an ellipsis. Plain text, not a table: the panel is redrawn with every
+    telemetry sample shown, and a rich Table measures every cell each time."""
+    width = max(len(label) for label, _ in rows)
+    text = Text(no_wrap=True, overflow="ellipsis", end="")
+    for i, (label, value) in enumerate(rows):
+        if i:
+            text.append("\n")
+        text.append(label.ljust(width), style="dim")
+        text.append(" ")
+        text.append(value)
+    return text
+
+
 class TelemetryPanel(Static):
     """The selected vehicle's latest telemetry and the mission's current leg."""
 
@@ -32,23 +46,23 @@ class TelemetryPanel(Static):
     eta_s: reactive[float | None] = reactive(None)
     speedup: reactive[float] = reactive(1.0)
 
-    def render(self) -> Table:
+    def render(self) -> Text:
         t = self.telemetry
-        grid = Table.grid(padding=(0, 1))
-        grid.add_column(style="dim", no_wrap=True)
-        grid.add_column(no_wrap=True)
-        grid.add_row("vehicle", self.vehicle or "-")
-        grid.add_row("link", link_text(t, self.link_state))
-        grid.add_row("speed", f"{self.speedup:g}x  ([ ] to change)")
+        rows: list[tuple[str, str | Text]] = [
+            ("vehicle", self.vehicle or "-"),
+            ("link", link_text(t, self.link_state)),
+            ("speed", f"{self.speedup:g}x  ([ ] to change)"),
+        ]
         if t is None:
-            grid.add_row("state", self.link_state or "-")
+            rows.append(("state", self.link_state or "-"))
         else:
-            grid.add_row("pos", f"E {t.x:7.1f}  N {t.y:7.1f} m")
-            grid.add_row("alt", f"{t.z:5.1f} m  ({t.alt:.1f} AMSL)")
-            grid.add_row("speed", f"{t.speed_mps:4.1f} m/s  hdg {t.heading_deg:03.0f}°")
-            grid.add_row("mode", Text(f"{t.mode}  {'ARMED' if t.armed else 'disarmed'}  "
-                                      f"{t.landed.value}",
-                                      style="bold yellow" if t.armed else ""))
-        grid.add_row("leg", self.leg or "-")
-        grid.add_row("ETA", "-" if self.eta_s is None else clock(self.eta_s))
-        return grid
+            rows += [
+                ("pos", f"E {t.x:7.1f}  N {t.y:7.1f} m"),
+                ("alt", f"{t.z:5.1f} m  ({t.alt:.1f} AMSL)"),
+                ("speed", f"{t.speed_mps:4.1f} m/s  hdg {t.heading_deg:03.0f}°"),
+                ("mode", Text(f"{t.mode}  {'ARMED' if t.armed else 'disarmed'}  "
+                              f"{t.landed.value}", style="bold yellow" if t.armed else "")),
+            ]
+        rows += [("leg", self.leg or "-"),
+                 ("ETA", "-" if self.eta_s is None else clock(self.eta_s))]
+        return label_rows(rows)
