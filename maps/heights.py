@@ -25,7 +25,6 @@ from collections.abc import Mapping
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial import cKDTree
 
 from maps.units import parse_height, parse_levels
 
@@ -97,6 +96,8 @@ def nearby_medians(xy: npt.NDArray[np.float64], known_xy: npt.NDArray[np.float64
     out = np.full(len(xy), np.nan)
     if len(known_xy) < NEARBY_MIN or not len(xy):
         return out
+    from scipy.spatial import cKDTree  # here: scipy.spatial takes longer to import than maps
+
     k = min(NEARBY_K, len(known_xy))
     dist, idx = cKDTree(known_xy).query(xy, k=k, distance_upper_bound=NEARBY_M)
     dist, idx = dist.reshape(len(xy), k), idx.reshape(len(xy), k)

@@ -62,7 +62,6 @@ import time
 import networkx as nx
 import numpy as np
 import shapely
-from scipy.spatial import cKDTree
 from shapely import STRtree
 
 from maps.los import (
@@ -250,6 +249,8 @@ def candidate_pairs(
     Without a range every pair is a candidate. Pairs come sorted by (i, j) so that the network's
     edge order is deterministic.
     """
+    from scipy.spatial import cKDTree  # here: slower to import than the rest of maps
+
     n = len(xy)
     if max_range_m is None:
         i, j = np.triu_indices(n, k=1)

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from gcs.cli import _join_signed_values, build_parser, main
@@ -43,3 +47,19 @@ def test_the_command_modules_do_not_import_the_cli_that_loads_them() -> None:
         assert ("EXIT_OK = " not in text and "EXIT_INFEASIBLE = " not in text) or \
             path.name == "cliutil.py", path.name
     assert (gcs.cli.EXIT_ABORTED, gcs.cli.EXIT_BAD_INPUT) == (gcs.cliutil.EXIT_ABORTED, 2)
+
+
+# What a simulator or ``skyway --help`` never needs, and takes most of a second to import.
+HEAVY = ("scipy", "cvxpy", "highspy", "osqp", "textual")
+
+
+@pytest.mark.slow  # a child process: a fresh interpreter, so that nothing is imported yet
+def test_the_parser_and_the_simulator_commands_import_no_solver_gui_or_scipy() -> None:
+    code = ("import sys\n"
+            "from gcs.cli import build_parser\n"
+            "build_parser()\n"
+            "import gcs.sim_mavlink, gcs.sim_tello\n"
+            f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parents[1], check=True, timeout=60)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
