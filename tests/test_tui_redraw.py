@@ -278,3 +278,24 @@ def test_telemetry_faster_than_the_screen_is_drawn_once_a_redraw_with_the_latest
     assert seen["after a redraw"] == (29.0, Drone(29.0, 0.0, 90.0), 0.71)
     # The gauge's SoC trace: one sample every half vehicle second, in order.
     assert seen["history"] == [1.0 - k / 100 for k in range(0, 30, 2)]
+
+
+def test_the_telemetry_panel_aligns_its_values_and_cuts_a_long_one_with_an_ellipsis() -> None:
+    city, graph, profile = network_from_args(argparse.Namespace(map="testbed", drone=None))
+    app = SkywayApp(GcsSetup(city=city, graph=graph, profile=profile, vehicles=()))
+    lines: list[str] = []
+
+    async def go() -> None:
+        async with app.run_test(size=(150, 45)) as pilot:
+            panel = app.query_one(TelemetryPanel)
+            panel.vehicle = "mavlink:udpin:127.0.0.1:14550?source_system=255&dialect=ardupilotmega"
+            panel.telemetry = _telemetry(12.0, 3.5, 0.5)
+            await pilot.pause()
+            lines.extend("".join(seg.text for seg in panel.render_line(y)).rstrip()
+                         for y in range(panel.content_size.height))
+
+    asyncio.run(go())
+    assert lines[0].startswith("vehicle mavlink:udpin:127.0.0.1:") and lines[0].endswith("…")
+    labels = [ln.split(" ", 1)[0] for ln in lines if ln]
+    assert labels == ["vehicle", "link", "speed", "pos", "alt", "speed", "mode", "leg", "ETA"]
+    assert lines[3] == "pos     E     3.5  N     0.0 m"  # values in one column

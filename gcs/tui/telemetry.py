@@ -22,11 +22,11 @@ def link_text(t: Telemetry | None, state: str) -> Text:
 
 
 def label_rows(rows: list[tuple[str, str | Text]]) -> Text:
-    """Rows of a dim label and its value, the values aligned in a column; a value too long for
-    the panel ends in an ellipsis. Plain text, not a table: the panel is redrawn with every
-    telemetry sample shown, and a rich Table measures every cell each time."""
+    """Rows of a dim label and its value, the values aligned in a column. Plain text, not a
+    table: the panel is redrawn with every telemetry sample shown, and a rich Table measures
+    every cell each time."""
     width = max(len(label) for label, _ in rows)
-    text = Text(no_wrap=True, overflow="ellipsis", end="")
+    text = Text(end="")
     for i, (label, value) in enumerate(rows):
         if i:
             text.append("\n")
@@ -38,6 +38,14 @@ def label_rows(rows: list[tuple[str, str | Text]]) -> Text:
 
 class TelemetryPanel(Static):
     """The selected vehicle's latest telemetry and the mission's current leg."""
+
+    # A row too long for the panel ends in an ellipsis rather than pushing the others down.
+    DEFAULT_CSS = """
+    TelemetryPanel {
+        text-wrap: nowrap;
+        text-overflow: ellipsis;
+    }
+    """
 
     telemetry: reactive[Telemetry | None] = reactive(None)
     link_state: reactive[str] = reactive("")
