@@ -132,14 +132,19 @@ def test_fleet_table_columns_widen_for_a_wider_value_and_never_narrow() -> None:
     assert 1 <= len([w for w in asked if isinstance(w, DataTable)]) <= 3, asked
 
 
+def _station() -> SkywayApp:
+    """The ground station on the testbed map, with no vehicle yet."""
+    city, graph, profile = network_from_args(argparse.Namespace(map="testbed", drone=None))
+    return SkywayApp(GcsSetup(city=city, graph=graph, profile=profile, vehicles=()))
+
+
 def _progress(t: float, eta_s: float, soc: float) -> Progress:
     return Progress(t=t, frm="a", to="b", x=0.0, y=0.0, z=0.0, distance_left_m=10.0, soc=soc,
                     planned_soc=0.8, eta_s=eta_s, stops_ahead=())
 
 
 def test_runner_progress_is_drawn_at_the_redraw_rate_and_in_order_with_other_events() -> None:
-    city, graph, profile = network_from_args(argparse.Namespace(map="testbed", drone=None))
-    app = SkywayApp(GcsSetup(city=city, graph=graph, profile=profile, vehicles=()))
+    app = _station()
     seen: dict[str, Any] = {}
 
     async def go() -> None:
@@ -252,8 +257,7 @@ def _telemetry(t: float, x: float, soc: float) -> Telemetry:
 
 
 def test_telemetry_faster_than_the_screen_is_drawn_once_a_redraw_with_the_latest() -> None:
-    city, graph, profile = network_from_args(argparse.Namespace(map="testbed", drone=None))
-    app = SkywayApp(GcsSetup(city=city, graph=graph, profile=profile, vehicles=()))
+    app = _station()
     seen: dict[str, Any] = {}
 
     async def go() -> None:
@@ -281,8 +285,7 @@ def test_telemetry_faster_than_the_screen_is_drawn_once_a_redraw_with_the_latest
 
 
 def test_the_telemetry_panel_aligns_its_values_and_cuts_a_long_one_with_an_ellipsis() -> None:
-    city, graph, profile = network_from_args(argparse.Namespace(map="testbed", drone=None))
-    app = SkywayApp(GcsSetup(city=city, graph=graph, profile=profile, vehicles=()))
+    app = _station()
     lines: list[str] = []
 
     async def go() -> None:
