@@ -24,7 +24,7 @@ from typing import Any, TypeVar
 from textual.css.query import NoMatches
 from textual.widgets import Input
 
-from gcs.tui.base import SAMPLE_EVERY_S, GroundStation
+from gcs.tui.base import SAMPLE_EVERY_S, GroundStation, sample_due
 from gcs.tui.battery import BatteryGauge
 from gcs.tui.commandbar import VehicleCommand
 from gcs.tui.mapview import Drone, MapView
@@ -67,10 +67,10 @@ class VehicleLinks:
         self._last_sample: dict[str, float] = {}
         # In-process sims whose snapshots ``paint`` reads, with the SoC samples their world took.
         self._watched: dict[str, tuple[VehicleSlot, deque[Telemetry]]] = {}
-        # What the selected vehicle sent since the last paint: its SoC samples, and whether its
-        # telemetry changed (the panels redraw once a paint, however fast telemetry comes).
+        # The selected vehicle's SoC samples since the last paint, and the telemetry on the
+        # screen: the panels redraw once a paint, however fast telemetry comes.
         self._socs: list[float] = []
-        self._changed = False
+        self._shown: Telemetry | None = None
 
     def connect(self, url: str) -> VehicleSlot:
         """Add a vehicle slot for ``url`` and connect it in a worker; failures become its state."""
@@ -175,9 +175,9 @@ class VehicleLinks:
             if t is not None and (t is not watched.telemetry or taken):
                 self.take(watched, t, taken)
         selected = self.app.vehicle_slot
-        if not self._changed or selected is None:
+        if selected is None or (selected.telemetry is self._shown and not self._socs):
             return
-        socs, self._socs, self._changed = self._socs, [], False
+        socs, self._socs = self._socs, []
         with contextlib.suppress(NoMatches):  # the app is closing down
             self.app.query_one(BatteryGauge).record(*socs)
             self.show_telemetry(selected)
@@ -205,16 +205,14 @@ class VehicleLinks:
         slot.telemetry, slot.fresh_at = t, time.monotonic()
         if slot.key != self.app.selected:
             return
-        self._changed = True
         for s in () if self.app.runner is not None else (t,) if samples is None else samples:
-            last = self._last_sample.get(slot.key)
-            if s.armed and (last is None or s.time_s - last >= SAMPLE_EVERY_S
-                            or s.time_s < last):
+            if s.armed and sample_due(self._last_sample.get(slot.key), s.time_s):
                 self._last_sample[slot.key] = s.time_s
                 self._socs.append(s.soc)
 
     def show_telemetry(self, slot: VehicleSlot) -> None:
         panel = self.app.query_one(TelemetryPanel)
+        self._shown = slot.telemetry
         panel.vehicle, panel.link_state = slot.url, slot.state.value
         panel.speedup = self.app.speedup if slot.hosted() else self.app.setup.speedup
         panel.telemetry = slot.telemetry

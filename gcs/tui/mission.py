@@ -32,7 +32,7 @@ from gcs.events import (
     Replanned,
     StopReached,
 )
-from gcs.tui.base import SAMPLE_EVERY_S, GroundStation
+from gcs.tui.base import GroundStation, sample_due
 from gcs.tui.battery import BatteryGauge
 from gcs.tui.commandbar import VehicleCommand
 from gcs.tui.mapview import MapView
@@ -263,8 +263,7 @@ class MissionControl:
     def _sample(self, t: float, soc: float) -> None:
         """The gauge's SoC history in flight, from the runner's events: on mission time, so
         the same flight draws the same history at any playback speed."""
-        last = self._sampled
-        if last is None or t - last >= SAMPLE_EVERY_S or t < last:
+        if sample_due(self._sampled, t):
             self._sampled = t
             self._socs.append(soc)
 
