@@ -256,14 +256,15 @@ class TelloEmulator:
         last = time.monotonic()
         next_state = last
         while not self._stop.is_set():
-            ready, _, _ = select.select([sock], [], [], 0.004)
-            if ready:
-                with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
-                    while True:
-                        data, addr = sock.recvfrom(2048)
-                        with self._lock:
-                            self._handle(data, addr)
+            select.select([sock], [], [], 0.004)
             now = time.monotonic()
+            # Read what came by now whether or not the select saw it: a command that arrived
+            # while this thread waited for the GIL reaches the drone before its clock moves on.
+            with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
+                while True:
+                    data, addr = sock.recvfrom(2048)
+                    with self._lock:
+                        self._handle(data, addr)
             with self._lock:
                 self.drone.step((now - last) * self.speedup)
                 last = now

@@ -10,6 +10,14 @@ MOVE = re.compile(r"^(up|down|left|right|forward|back) (\d+)$")
 TURN = re.compile(r"^(cw|ccw) (\d+)$")
 GO = re.compile(r"^go (-?\d+) (-?\d+) (-?\d+) (\d+)( m\d)?$")
 
+# The emulator's idle auto-land limit for flights whose subject is not that auto-land. The
+# emulator runs its drone fast (20x) but sends state at 10 Hz of wall time, so the link's waits
+# for state (two packets before a landing) count twenty-fold in the drone's time: about 4 s of
+# a real Tello's 15 s between two commands on an idle machine, and all of it when the machine
+# stalls the test for half a second. 60 s is 3 s of wall time at 20x. The idle auto-land's
+# own tests set the real 15 s.
+IDLE_LAND_S = 60.0
+
 
 def sdk_ok(cmd: str) -> bool:
     """An independent check of the SDK 2.0 argument limits (plain ints, ranges)."""

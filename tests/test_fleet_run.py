@@ -21,6 +21,7 @@ from planners.energy import DEFAULT_PROFILE, load_profile
 from planners.fleet import plan_fleet
 from planners.fleet_model import Drone, Order
 from tests.helpers_fleet import seeded_fleet
+from tests.helpers_tello import IDLE_LAND_S
 
 INF = float("inf")
 
@@ -311,7 +312,8 @@ def test_a_tello_emulator_and_a_sim_drone_fly_one_fleet_on_the_test_bed() -> Non
     graph = build_network(city, width_m=tello.width_m, max_range_m=city.max_range_m)
     mid = next(b.mission_pad for b in city.buildings if b.id == "A")
     emu = TelloEmulator(host="127.0.0.250", pads=emulator_pads(city), start_pad=mid,
-                        profile="tello-edu", soc=1.0, speedup=20.0, state_hz=10.0)
+                        profile="tello-edu", soc=1.0, speedup=20.0, state_hz=10.0,
+                        idle_land_s=IDLE_LAND_S)
     drones = [Drone("t", tello, "A", vehicle=emu.url), Drone("s", tello, "B")]
     orders = [Order("o0", "A", "H", 0.0, 0.0, line=1), Order("o1", "B", "C", 0.0, 0.0, line=2)]
     fp = plan_fleet(graph, planning_drones(drones), orders, strategy="greedy")

@@ -30,7 +30,7 @@ from links.tellosim import Received, TelloEmulator
 from maps.load import load_map
 from maps.model import CityMap
 from planners.energy import PROFILES, DroneProfile, load_profile
-from tests.helpers_tello import sdk_ok, timeline
+from tests.helpers_tello import IDLE_LAND_S, sdk_ok, timeline
 
 # djitellopy binds UDP 8889/8890 process-wide: every Tello test runs in this one xdist worker.
 pytestmark = pytest.mark.xdist_group("tello")
@@ -59,7 +59,7 @@ def _emulator(
     mid = next(b.mission_pad for b in city.buildings if b.id == source)
     return TelloEmulator(host=f"127.0.0.{next(_hosts)}", pads=emulator_pads(city),
                          start_pad=mid, profile=profile, soc=soc, speedup=speedup,
-                         state_hz=state_hz)
+                         state_hz=state_hz, idle_land_s=IDLE_LAND_S)
 
 
 def _controls(emu: TelloEmulator) -> list[Received]:

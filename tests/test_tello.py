@@ -35,7 +35,7 @@ from links.tello import TelloVehicle, check_sdk, split_go, split_steps
 from links.tellosim import TelloEmulator
 from maps.load import load_map
 from planners.energy import PROFILES
-from tests.helpers_tello import GO, TURN, sdk_ok
+from tests.helpers_tello import GO, IDLE_LAND_S, TURN, sdk_ok
 
 # djitellopy binds UDP 8889/8890 process-wide, and the emulator a fixed loopback port: under
 # pytest-xdist every Tello test runs in the one worker of this group.
@@ -50,17 +50,19 @@ _hosts = itertools.count(3)
 def flight(
     pads: list[tuple[int, float, float, float]], *, start_pad: int = 1, mode: str = "rotate",
     profile: str = "tello-edu", soc: float = 1.0, keepalive_s: float = 5.0,
-    speedup: float = SPEEDUP, **emu_kw: float,
+    speedup: float = SPEEDUP, idle_land_s: float = IDLE_LAND_S, **emu_kw: float,
 ) -> Iterator[tuple[TelloEmulator, TelloVehicle]]:
     """An emulator on a fresh loopback address and a (not yet connected) vehicle for it.
 
     Fault tests run at a lower ``speedup``: resolving a lost reply takes wall-clock time (state
     packets come at 10 Hz of wall time) and a Tello lands after 15 s of its time without a
-    command, which at 20x is 0.75 s.
+    command, which at 20x is 0.75 s: flights give it ``IDLE_LAND_S`` unless the idle auto-land
+    is what they test.
     """
     host = f"127.0.0.{next(_hosts)}"
     emu = TelloEmulator(host=host, pads=pads, start_pad=start_pad, profile=profile, soc=soc,
-                        speedup=speedup, **emu_kw)  # type: ignore[arg-type]
+                        speedup=speedup, idle_land_s=idle_land_s,
+                        **emu_kw)  # type: ignore[arg-type]
     start = next((x / 100, y / 100, z / 100) for m, x, y, z in pads if m == start_pad)
     opts = VehicleOptions(start=start, speedup=speedup, profile=PROFILES[profile],
                           tello_mode=mode)
@@ -455,7 +457,7 @@ def test_keepalive_stops_the_idle_auto_land() -> None:
     pads = [(1, 0.0, 0.0, 20.0)]
     for keepalive_s, stays_up in ((5.0, True), (1e6, False)):
         states: list[LandedState] = []
-        with flight(pads, keepalive_s=keepalive_s) as (emu, v):
+        with flight(pads, keepalive_s=keepalive_s, idle_land_s=15.0) as (emu, v):
 
             async def body(states: list[LandedState] = states) -> None:
                 await v.takeoff(0.8)
@@ -476,7 +478,7 @@ def test_land_on_a_tello_already_down_is_done_not_refused() -> None:
     """``land`` on a Tello that came down on its own (its idle auto-land) is done, not an
     error; refused in the air (``error Motor Stop`` with the drone still up), it raises."""
     pads = [(1, 0.0, 0.0, 20.0)]
-    with flight(pads, keepalive_s=1e6) as (emu, v):
+    with flight(pads, keepalive_s=1e6, idle_land_s=15.0) as (emu, v):
         landed: list[LandedState] = []
 
         async def body() -> None:
@@ -549,7 +551,8 @@ def test_emergency_stops_the_motors_and_the_backend_knows() -> None:
 def test_scale_maps_metres_to_test_bed_centimetres() -> None:
     """At 50 cm per map metre the 3 m between two test-bed pads is 6 map metres."""
     pads = [(1, 0.0, 0.0, 20.0), (2, 300.0, 0.0, 20.0)]
-    emu = TelloEmulator(host=f"127.0.0.{next(_hosts)}", pads=pads, start_pad=1, speedup=SPEEDUP)
+    emu = TelloEmulator(host=f"127.0.0.{next(_hosts)}", pads=pads, start_pad=1, speedup=SPEEDUP,
+                        idle_land_s=IDLE_LAND_S)
     opts = VehicleOptions(start=(0.0, 0.0, 0.4), speedup=SPEEDUP, profile=PROFILES["tello-edu"],
                           tello_cm_per_m=50.0)
     v = open_vehicle(emu.url, opts)

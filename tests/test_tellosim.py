@@ -19,6 +19,7 @@ import pytest
 
 from links.tellosim import TelloEmulator
 from maps.load import load_map
+from tests.helpers_tello import IDLE_LAND_S
 
 # djitellopy binds UDP 8889/8890 process-wide, and the emulator a fixed loopback port: under
 # pytest-xdist every Tello test runs in the one worker of this group.
@@ -281,7 +282,8 @@ def test_skyway_fly_delivers_against_the_emulator_by_its_mission_pads(
     from gcs.sim_tello import emulator_pads
 
     pads = emulator_pads(load_map("testbed"))
-    emu = TelloEmulator(host=f"127.0.0.{next(_hosts)}", pads=pads, start_pad=1, speedup=20.0)
+    emu = TelloEmulator(host=f"127.0.0.{next(_hosts)}", pads=pads, start_pad=1, speedup=20.0,
+                        idle_land_s=IDLE_LAND_S)
     # In this process, not a subprocess: djitellopy binds 0.0.0.0:8889 once per process, and
     # the other Tello tests in this run may hold it already.
     with emu:
