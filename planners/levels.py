@@ -6,16 +6,18 @@ the knee is put in "all CV" mode), the waits and hence every touchdown and lift-
 minimising the arrival time. It is built once per bucket of stop counts (1, 2, 4, 8, ...) with
 ``cp.Parameter``s (leg SoC costs, stop costs, charge rates, charger and wait masks, time bounds;
 unused slots are zero-cost dummies) and re-solved warm with OSQP (an LP is a QP with P = 0;
-``polish=True``). The compiled problems live in a ``LevelSolver`` that each planner owns.
+always polished). The compiled problems live in a ``LevelSolver`` that each planner owns.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from importlib.metadata import version
 from typing import Any
 
 import networkx as nx
@@ -30,6 +32,13 @@ _T_MARGIN = 1e-6
 # Stop-count buckets the LP is compiled for; above the last, it is compiled for the exact count.
 _BUCKETS = (1, 2, 4, 8, 16, 32, 64)
 _BIG = 1e3  # "no bound" for scaled times and masks in the LP
+
+
+@functools.cache
+def _polish_option() -> str:
+    """OSQP's name for its polishing setting: ``polishing`` from OSQP 1.0 on, which warns
+    (``DeprecationWarning``) when given the old ``polish``."""
+    return "polish" if int(version("osqp").split(".")[0]) < 1 else "polishing"
 
 
 @dataclass
@@ -188,9 +197,10 @@ def solve_levels(
         lp.params[name].value = value
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # "may be inaccurate": we snap and recompute anyway
-            lp.problem.solve(solver=cp.OSQP, warm_start=True, polish=True, eps_abs=1e-7,
-                             eps_rel=1e-7, max_iter=20000)
+            # "may be inaccurate": the levels are snapped and the timeline recomputed anyway
+            warnings.filterwarnings("ignore", "Solution may be inaccurate", UserWarning)
+            lp.problem.solve(solver=cp.OSQP, warm_start=True, eps_abs=1e-7, eps_rel=1e-7,
+                             max_iter=20000, **{_polish_option(): True})
     except cp.error.SolverError:
         return None
     if lp.problem.status not in ("optimal", "optimal_inaccurate") or lp.a.value is None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import warnings
 
 import networkx as nx
 import pytest
@@ -17,6 +18,7 @@ from hypothesis import strategies as st
 
 from maps.model import Pad
 from planners.exact import ExactPlanner
+from planners.levels import LevelSolver
 from planners.milp import MilpPlanner
 from planners.mixed import MixedPlanner
 from planners.plan import Infeasible, Plan, Request
@@ -166,6 +168,23 @@ def test_lp_always_matches_the_dp_when_rates_are_uniform() -> None:
     req = Request("A", "D", soc=0.95)
     assert _plan(g, req, lp_always=True).arrive_s == pytest.approx(_plan(g, req).arrive_s,
                                                                    rel=1e-6)
+
+
+def test_every_lp_solve_is_polished_the_first_and_the_warm_ones() -> None:
+    """OSQP's polishing turns its approximate LP solution into the exact vertex; ``levels`` asks
+    for it on every solve by the name the installed OSQP knows (``polishing`` from 1.0 on, where
+    the old ``polish`` is deprecated and warns)."""
+    levels = LevelSolver()
+    g = line(800.0)
+    planner = MixedPlanner(g, PROFILE, lp_always=True, levels=levels)
+    polished = []
+    for soc in (1.0, 1.0, 0.97):  # one compiled LP, solved cold, then warm
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", DeprecationWarning)
+            assert isinstance(planner.plan(Request("A", "D", soc=soc)), Plan)
+        (lp,) = levels._lps.values()
+        polished.append(lp.problem.solver_stats.extra_stats.info.status_polish)
+    assert polished == [1, 1, 1]  # 1: polished; 0: not tried
 
 
 @settings(max_examples=40)
