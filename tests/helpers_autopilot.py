@@ -208,13 +208,34 @@ def wait_ready(ap: Autopilot, timeout_s: float = 60.0) -> None:
             and "LOCAL_POSITION_NED" in ap.last, timeout_s, "position estimate")
 
 
+def arm(ap: Autopilot, timeout_s: float = 30.0) -> None:
+    """Arm as a ground station does: once SYS_STATUS shows the pre-arm checks passing, and
+    again each second while the autopilot refuses, up to ``timeout_s`` wall seconds. A loaded
+    machine's SITL was seen to refuse with its position estimate and home already there;
+    ArduPilot runs its checks again at the arm command."""
+    def prearm_ok() -> bool:
+        m = ap.last.get("SYS_STATUS")
+        return m is not None and bool(m.onboard_control_sensors_health & PREARM)
+
+    ap.wait(prearm_ok, timeout_s, "the pre-arm checks passing")
+    end = time.monotonic() + timeout_s
+    while True:
+        n = len(ap.texts)
+        result = ap.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            break
+        ap.pump(1.0)
+        said = [t for _, t in ap.texts[n:]]
+        assert time.monotonic() < end, f"arming refused for {timeout_s:.0f} s: {result}, {said}"
+    ap.wait(lambda: ap.armed, 5.0, "armed")
+
+
 def auto_disarm(ap: Autopilot) -> tuple[float, list[str]]:
     """Arm in GUIDED and wait: vehicle seconds until the autopilot disarms itself, and the
     STATUSTEXTs meanwhile."""
     ap.set_mode(GUIDED)
     n = len(ap.texts)
-    assert ap.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-    ap.wait(lambda: ap.armed, 5.0, "armed")
+    arm(ap)
     armed_at = ap.boot_s
     ap.wait(lambda: not ap.armed, 60.0, "the auto-disarm")
     return ap.boot_s - armed_at, [t for _, t in ap.texts[n:]]
@@ -233,7 +254,7 @@ def fly_frames(ap: Autopilot) -> dict[str, tuple[float, float, float, float]]:
     vehicle settled after each, as (relative_alt, NED north, east, down)."""
     out: dict[str, tuple[float, float, float, float]] = {}
     ap.set_mode(GUIDED)
-    assert ap.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    arm(ap)
     assert ap.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10.0) == 0
     ap.wait(lambda: abs(ap.where()[0] - 10.0) < 0.3, 60.0, "take-off to 10 m")
     out["takeoff"] = ap.where()
