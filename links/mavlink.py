@@ -236,13 +236,16 @@ class MavlinkVehicle(Vehicle):
 
     async def _set_gcs_failsafe(self) -> None:
         """FS_GCS_ENABLE = land, FS_GCS_TIMEOUT in vehicle seconds: three of our 1 Hz
-        heartbeats at the vehicle's clock rate (SITL's speedup), at least 5 s."""
+        heartbeats at the vehicle's clock rate (SITL's speedup), at least 5 s. The timeout goes
+        first: enabled first, the vehicle's old timeout (5 s, a quarter of a wall second at
+        20x) held until the second PARAM_SET landed, and the time since our last heartbeat
+        counted as a lost ground station."""
         ref = self.state.clock_ref
         if ref is not None:  # the clock rate needs a second of samples
             await asyncio.sleep(max(0.0, ref[1] + 1.2 - time.monotonic()))
         timeout = min(max(GCS_FAILSAFE_TIMEOUT_S, 3.0 * self.state.clock_rate()), 120.0)
         ok = True
-        for name, value in (("FS_GCS_ENABLE", GCS_FAILSAFE_LAND), ("FS_GCS_TIMEOUT", timeout)):
+        for name, value in (("FS_GCS_TIMEOUT", timeout), ("FS_GCS_ENABLE", GCS_FAILSAFE_LAND)):
             try:
                 await self.cmd.set_param(name, round(value, 1))
             except LinkError:

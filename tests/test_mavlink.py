@@ -406,6 +406,31 @@ def test_backend_reader_survives_fuzz() -> None:
 
 
 @pytest.mark.slow
+def test_connect_sets_the_failsafe_timeout_before_it_enables_the_failsafe() -> None:
+    """The autopilot's FS_GCS_TIMEOUT before we connect is 0.1 vehicle s: enabled first, the
+    failsafe would go off between our two PARAM_SETs (with the default 5 s it did in 5 of 8
+    connects at 20x), and a copter in the air would land."""
+    listen, url = endpoints("udp")
+    with MavSim(listen, profile=PROFILE, speedup=SPEEDUP, ready_after_s=1.0,
+                gcs_timeout_s=0.1) as sim:
+        v = backend(url)
+
+        async def go() -> None:
+            try:
+                await v.connect(timeout_s=10.0)
+                assert v.gcs_failsafe
+                await asyncio.sleep(0.3)  # any STATUSTEXT the sim said by then is here
+            finally:
+                await v.close()
+
+        asyncio.run(go())
+        assert sim.params["FS_GCS_ENABLE"] == 5.0
+        assert sim.params["FS_GCS_TIMEOUT"] == pytest.approx(3.0 * SPEEDUP, rel=0.1)
+        assert not sim.autopilot.gcs_failsafe
+        assert [t.text for t in v.state.texts if "Failsafe" in t.text] == []
+
+
+@pytest.mark.slow
 def test_change_speed_hold_and_return_home(sim_udp: tuple[MavSim, str]) -> None:
     sim, url = sim_udp
 
