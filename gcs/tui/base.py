@@ -25,18 +25,18 @@ from planners import DroneProfile, Plan, Request
 SHOW_EVERY_S = 0.1  # wall seconds between redraws of live state (telemetry, a runner's progress)
 SAMPLE_EVERY_S = 0.5  # vehicle seconds between the battery gauge's SoC samples
 
+if TYPE_CHECKING:
+    from textual.css.query import DOMQuery, QueryType
+    from textual.message import Message
+    from textual.widget import Widget
+    from textual.worker import ResultType, Worker, WorkType
+
 
 def sample_due(last: float | None, t: float) -> bool:
     """Whether a SoC sample at vehicle time ``t`` goes into the battery gauge's history after the
     one taken at ``last``: every ``SAMPLE_EVERY_S``, and at once when time went back (a new
     flight), so the same flight draws the same history at any playback speed."""
     return last is None or t - last >= SAMPLE_EVERY_S or t < last
-
-if TYPE_CHECKING:
-    from textual.css.query import DOMQuery, QueryType
-    from textual.message import Message
-    from textual.widget import Widget
-    from textual.worker import ResultType, Worker, WorkType
 
 
 @dataclass(frozen=True, slots=True)
